@@ -1,0 +1,169 @@
+"""The Scene: everything the solver needs from a USD stage, as plain numpy arrays.
+
+All lengths are metres in world space (authored values times the stage's
+``metersPerUnit``, after the full world transform).  Colours are linear RGB in
+the stage's colour space (linear Rec.709 unless said otherwise).
+
+Conventions (see DESIGN.md):
+
+* points are ``(n, 3) float64`` C-contiguous arrays;
+* indices are ``int32`` with ``-1`` meaning "none";
+* polygons are in CSR form: ``face_offsets`` (``F + 1``) and ``face_vertices``;
+* every face is wound so that its right-hand-rule normal in *world* space is the
+  geometric front (the reader reverses faces of ``leftHanded`` meshes and of
+  meshes under a mirroring transform, and records that in ``MeshInfo.flip_winding``);
+* ``face_emission`` is emitted radiance ``L_e`` (W sr^-1 m^-2), Lambertian;
+  the radiosity of an emitter is ``E = pi * L_e`` (W m^-2);
+* ``face_reflectance`` is the diffuse reflectance rho in ``[0, 1)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import SceneError
+
+# Faces that come from UsdLux lights (emit only: they neither receive nor occlude).
+FACE_KIND_SURFACE = 0
+FACE_KIND_LIGHT = 1
+
+#: reflectance used when a mesh has neither a bound material nor displayColor
+DEFAULT_REFLECTANCE = (0.5, 0.5, 0.5)
+
+
+@dataclass
+class MeshInfo:
+    """One baked ``UsdGeom.Mesh`` occurrence on the stage."""
+
+    prim_path: str
+    """Path of the mesh prim on the composed stage (an instance-proxy path when it
+    lies inside an instance)."""
+    instance_roots: tuple[str, ...]
+    """Paths of the instanceable prims above it, outermost first; the writer makes
+    them non-instanceable so the per-occurrence bake can be authored.  Empty when
+    the mesh is not inside an instance."""
+    point_start: int
+    point_stop: int
+    """Range of this mesh's points in ``Scene.points`` / ``Scene.local_points``.
+    Point ``Scene.point_start + k`` is the mesh's authored point ``k``."""
+    face_start: int
+    face_stop: int
+    """Range of this mesh's (non-hole) faces in the Scene's face arrays."""
+    world_from_local: np.ndarray
+    """(4, 4) float64, USD row-vector convention (``p_world = [p, 1] @ M``), in stage
+    units (metres are ``meters_per_unit`` times these)."""
+    double_sided: bool
+    flip_winding: bool
+    """True when the reader reversed the authored vertex order of every face
+    (``orientation = leftHanded`` XOR a mirroring world transform)."""
+    subdivision_scheme: str
+    """The authored (or fallback) ``subdivisionScheme``; baking uses the control cage."""
+    material_paths: tuple[str, ...] = ()
+    """Distinct bound materials (paths), for reporting."""
+
+
+@dataclass
+class LightInfo:
+    """A UsdLux light turned into emitting polygons."""
+
+    prim_path: str
+    light_type: str  # "RectLight" or "DiskLight"
+    face_start: int
+    face_stop: int
+
+
+@dataclass
+class Scene:
+    meters_per_unit: float
+    up_axis: str
+    time_code: float | None
+    """The time code the stage was read at; ``None`` means ``Usd.TimeCode.Default()``."""
+    root_layer: str
+    """Identifier (path) of the stage's root layer."""
+
+    points: np.ndarray  # (P, 3) float64, world metres
+    local_points: np.ndarray  # (P, 3) float64, authored local points (stage units)
+
+    face_offsets: np.ndarray  # (F + 1,) int32
+    face_vertices: np.ndarray  # (face_offsets[-1],) int32 into points
+    face_kind: np.ndarray  # (F,) int8, FACE_KIND_*
+    face_mesh: np.ndarray  # (F,) int32 index into meshes, -1 for lights
+    face_light: np.ndarray  # (F,) int32 index into lights, -1 for mesh faces
+    face_source_index: np.ndarray  # (F,) int32 face index in the prim's faceVertexCounts
+    face_reflectance: np.ndarray  # (F, 3) float64 in [0, 1)
+    face_emission: np.ndarray  # (F, 3) float64 radiance, W sr^-1 m^-2
+    face_double_sided: np.ndarray  # (F,) bool: emits and receives on both sides
+
+    triangles: np.ndarray  # (T, 3) int32 into points, a triangulation of every face
+    triangle_face: np.ndarray  # (T,) int32 face of each triangle
+
+    meshes: list[MeshInfo] = field(default_factory=list)
+    lights: list[LightInfo] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)
+
+    # ----------------------------------------------------------------- queries
+    @property
+    def n_faces(self) -> int:
+        return int(self.face_offsets.shape[0] - 1)
+
+    def face_label(self, face: int) -> str:
+        """Human-readable origin of a face: ``/prim/path face 12``."""
+        m = int(self.face_mesh[face])
+        if m >= 0:
+            return f"{self.meshes[m].prim_path} face {int(self.face_source_index[face])}"
+        li = int(self.face_light[face])
+        if li >= 0:
+            return f"{self.lights[li].prim_path} (light)"
+        return f"face {face}"
+
+    def scene_diagonal(self) -> float:
+        """Length (metres) of the bounding-box diagonal of all points."""
+        if self.points.shape[0] == 0:
+            return 0.0
+        return float(np.linalg.norm(self.points.max(axis=0) - self.points.min(axis=0)))
+
+    def validate(self) -> None:
+        """Check shapes, dtypes, index ranges and value ranges; raise SceneError."""
+        P = self.points.shape[0]
+        F = self.n_faces
+        _expect(self.points, (P, 3), np.float64, "points")
+        _expect(self.local_points, (P, 3), np.float64, "local_points")
+        _expect(self.face_offsets, (F + 1,), np.int32, "face_offsets")
+        _expect(self.face_vertices, (int(self.face_offsets[-1]) if F >= 0 else 0,), np.int32, "face_vertices")
+        for name, dt in (
+            ("face_kind", np.int8),
+            ("face_mesh", np.int32),
+            ("face_light", np.int32),
+            ("face_source_index", np.int32),
+            ("face_double_sided", np.bool_),
+        ):
+            _expect(getattr(self, name), (F,), dt, name)
+        _expect(self.face_reflectance, (F, 3), np.float64, "face_reflectance")
+        _expect(self.face_emission, (F, 3), np.float64, "face_emission")
+        T = self.triangles.shape[0]
+        _expect(self.triangles, (T, 3), np.int32, "triangles")
+        _expect(self.triangle_face, (T,), np.int32, "triangle_face")
+        if not np.all(np.isfinite(self.points)):
+            raise SceneError("scene points contain NaN or infinite values")
+        if F and (np.any(np.diff(self.face_offsets) < 3) or self.face_offsets[0] != 0):
+            raise SceneError("every face needs at least 3 vertices")
+        if self.face_vertices.size and (self.face_vertices.min() < 0 or self.face_vertices.max() >= P):
+            raise SceneError("face vertex index out of range")
+        if T and (self.triangles.min() < 0 or self.triangles.max() >= P):
+            raise SceneError("triangle vertex index out of range")
+        if T and (self.triangle_face.min() < 0 or self.triangle_face.max() >= F):
+            raise SceneError("triangle face index out of range")
+        if np.any(~np.isfinite(self.face_reflectance)) or np.any(self.face_reflectance < 0) or np.any(self.face_reflectance >= 1):
+            raise SceneError("reflectance must lie in [0, 1)")
+        if np.any(~np.isfinite(self.face_emission)) or np.any(self.face_emission < 0):
+            raise SceneError("emission must be finite and non-negative")
+
+
+def _expect(a: np.ndarray, shape: tuple, dtype, name: str) -> None:
+    if not isinstance(a, np.ndarray) or a.shape != shape or a.dtype != dtype:
+        got = (getattr(a, "shape", None), getattr(a, "dtype", None))
+        raise SceneError(f"Scene.{name}: expected shape {shape} dtype {np.dtype(dtype)}, got {got}")
+    if a.ndim and not a.flags.c_contiguous:
+        raise SceneError(f"Scene.{name}: expected a C-contiguous array")
