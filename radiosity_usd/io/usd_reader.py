@@ -1,0 +1,862 @@
+"""Stage -> Scene: meshes, world transforms, units, purpose/visibility,
+instancing, UsdPreviewSurface materials and UsdLux area lights.
+
+Public entry point: :func:`read_stage`.  Everything the solver needs is copied
+into plain numpy arrays (see :mod:`radiosity_usd.scene` for the contract); pxr
+objects never leave this module.
+
+Reading rules, in the order they are applied:
+
+* traversal: ``Usd.PrimRange`` with ``TraverseInstanceProxies(PrimDefaultPredicate)``
+  (so references, payloads, current variant selections and native instances are
+  all seen); invisible prims and prims of purpose ``guide`` / ``proxy`` are
+  pruned with their subtrees, and so is everything under a ``PointInstancer``
+  and below its prototype targets (instances of a PointInstancer are not baked);
+* time: ``time=None`` reads ``Usd.TimeCode.Default()``; an attribute (including
+  an xformOp) that has time samples but no default value is read at its
+  earliest time sample instead;
+* geometry: world points are ``[p, 1] @ world_from_local`` times ``metersPerUnit``;
+  faces of ``leftHanded`` meshes and of meshes under a mirroring transform are
+  reversed so that their right-hand normal in world space is the front;
+* materials: ``ComputeBoundMaterial`` (purpose ``full``, then ``preview``) on the
+  mesh and on its ``materialBind`` GeomSubsets; a UsdPreviewSurface gives
+  ``diffuseColor`` (reflectance) and ``emissiveColor`` (radiance, W sr^-1 m^-2);
+  otherwise ``primvars:displayColor`` (per-face mean) or ``DEFAULT_REFLECTANCE``;
+* lights: ``RectLight`` and ``DiskLight`` become emitting polygons facing their
+  local -Z; other light types are reported and ignored.
+
+Warnings go to ``Scene.warnings`` and to ``logging.getLogger("radiosity_usd")``,
+one line each, naming the prim.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade
+
+from ..color import blackbody_rgb
+from ..errors import RadiosityError, SceneError, SchemaError
+from ..geometry import polygon_area, triangulate_faces
+from ..scene import (
+    DEFAULT_REFLECTANCE,
+    FACE_KIND_LIGHT,
+    FACE_KIND_SURFACE,
+    LightInfo,
+    MeshInfo,
+    Scene,
+)
+
+logger = logging.getLogger("radiosity_usd")
+
+#: UsdPreviewSurface fallbacks (UsdPreviewSurface specification, "Inputs").
+PREVIEW_SURFACE_DEFAULTS = {"diffuseColor": (0.18, 0.18, 0.18), "emissiveColor": (0.0, 0.0, 0.0)}
+
+#: Largest reflectance kept by ``clamp_reflectance`` (the Scene needs rho < 1).
+MAX_CLAMPED_REFLECTANCE = 0.999
+
+_PRIMVAR_READER_PREFIX = "UsdPrimvarReader_"
+
+
+def read_stage(
+    source,
+    *,
+    time: float | None = None,
+    clamp_reflectance: bool = False,
+    disk_light_segments: int = 32,
+) -> Scene:
+    """Read a USD stage into a :class:`~radiosity_usd.scene.Scene`.
+
+    source : str | os.PathLike | Usd.Stage
+        A USD file (opened with everything loaded) or an already open stage.
+    time : float or None
+        Time code to read; ``None`` means ``Usd.TimeCode.Default()`` (with the
+        earliest time sample for attributes that have no default value).
+    clamp_reflectance : bool
+        Clamp reflectance into ``[0, 0.999]`` with a warning instead of raising
+        :class:`SceneError` for values ``>= 1`` or ``< 0``.
+    disk_light_segments : int
+        Vertex count of the regular polygon standing in for a DiskLight (its
+        area equals the disk's).
+
+    Raises :class:`SceneError` (one line, naming the file or prim) when the file
+    cannot be opened or the stage holds invalid geometry or materials.
+    """
+    if int(disk_light_segments) != disk_light_segments or disk_light_segments < 3:
+        raise SchemaError(f"disk_light_segments must be an integer >= 3, got {disk_light_segments!r}")
+    if time is not None and not math.isfinite(float(time)):
+        raise SchemaError(f"time must be a finite time code or None, got {time!r}")
+    stage = _open_stage(source)
+    reader = _StageReader(
+        stage,
+        time=None if time is None else float(time),
+        clamp_reflectance=bool(clamp_reflectance),
+        disk_light_segments=int(disk_light_segments),
+    )
+    return reader.read()
+
+
+# ------------------------------------------------------------------ opening
+def _open_stage(source) -> Usd.Stage:
+    if isinstance(source, Usd.Stage):
+        return source
+    if not isinstance(source, (str, os.PathLike)):
+        raise SceneError(f"cannot read a USD stage from {type(source).__name__}: pass a file path or a Usd.Stage")
+    path = os.fspath(source)
+    if not os.path.exists(path):
+        raise SceneError(f"cannot open USD file {path}: no such file")
+    if not os.path.isfile(path):
+        raise SceneError(f"cannot open USD file {path}: not a regular file")
+    try:
+        stage = Usd.Stage.Open(path, Usd.Stage.LoadAll)
+    except Tf.ErrorException as exc:
+        raise SceneError(f"cannot open USD file {path}: {_tf_error_text(exc)}") from None
+    if stage is None:
+        raise SceneError(f"cannot open USD file {path}: USD could not open it as a stage")
+    return stage
+
+
+def _tf_error_text(exc: Exception) -> str:
+    """The quoted messages of a ``Tf.ErrorException``, on one line."""
+    msgs = re.findall(r" : '(.*?)'\s*(?=\n\s*Error in|\Z)", str(exc), flags=re.S)
+    return _one_line("; ".join(msgs) if msgs else str(exc))
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
+
+
+# ------------------------------------------------------------------ helpers
+@dataclass
+class _Surface:
+    """What a bound material contributes to the faces it covers."""
+
+    diffuse: np.ndarray  # (3,)
+    emission: np.ndarray  # (3,)
+    diffuse_primvar: str | None = None  # diffuseColor comes from a UsdPrimvarReader of this primvar
+
+
+@dataclass
+class _Block:
+    """One mesh's or light's share of the Scene arrays."""
+
+    points: np.ndarray
+    local_points: np.ndarray
+    counts: np.ndarray
+    vertices: np.ndarray  # local to the block's points
+    kind: int
+    source_index: np.ndarray
+    reflectance: np.ndarray
+    emission: np.ndarray
+    double_sided: np.ndarray
+    triangles: np.ndarray  # local to the block's points
+    triangle_face: np.ndarray  # local to the block's faces
+
+
+def _as_rgb(value) -> np.ndarray | None:
+    if value is None:
+        return None
+    try:
+        a = np.asarray(value, dtype=np.float64).ravel()
+    except (TypeError, ValueError):
+        return None
+    if a.size == 1:
+        return np.repeat(a, 3)
+    if a.size >= 3:
+        return a[:3].copy()
+    return None
+
+
+def _matrix(m) -> np.ndarray:
+    return np.array(m, dtype=np.float64).reshape(4, 4)
+
+
+def _transform_points(p: np.ndarray, m: np.ndarray) -> np.ndarray:
+    """``[p, 1] @ m`` with the homogeneous divide (a no-op for affine matrices)."""
+    out = p @ m[:3, :3] + m[3, :3]
+    if not np.array_equal(m[:, 3], [0.0, 0.0, 0.0, 1.0]):
+        w = p @ m[:3, 3] + m[3, 3]
+        out = out / w[:, None]
+    return out
+
+
+class _StageReader:
+    def __init__(self, stage: Usd.Stage, *, time: float | None, clamp_reflectance: bool, disk_light_segments: int):
+        self.stage = stage
+        self.time = time
+        self.tc = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
+        self.clamp = clamp_reflectance
+        self.disk_segments = disk_light_segments
+        self.mpu = float(UsdGeom.GetStageMetersPerUnit(stage))
+        self.up_axis = str(UsdGeom.GetStageUpAxis(stage))
+        self.xform_cache = UsdGeom.XformCache(self.tc)
+        self.warnings: list[str] = []
+        self._surfaces: dict[str, _Surface | None] = {}
+        self._xform_times: dict[Sdf.Path, float | None] = {}
+
+    # ------------------------------------------------------------- plumbing
+    def warn(self, message: str) -> None:
+        line = _one_line(message)
+        self.warnings.append(line)
+        logger.warning(line)
+
+    def time_for(self, attr: Usd.Attribute) -> Usd.TimeCode:
+        """The read time of ``attr``: the requested one, or for ``time=None`` the
+        earliest time sample when the attribute has samples but no default."""
+        if self.time is not None or not attr or attr.GetNumTimeSamples() == 0:
+            return self.tc
+        if self._has_default(attr):
+            return self.tc
+        return Usd.TimeCode(attr.GetTimeSamples()[0])
+
+    def get(self, attr: Usd.Attribute):
+        if not attr:
+            return None
+        return attr.Get(self.time_for(attr))
+
+    def world_from_local(self, prim: Usd.Prim) -> np.ndarray:
+        if self.time is None:
+            t = self._xform_sample_time(prim)
+            if t is not None:
+                return _matrix(UsdGeom.Xformable(prim).ComputeLocalToWorldTransform(Usd.TimeCode(t)))
+        return _matrix(self.xform_cache.GetLocalToWorldTransform(prim))
+
+    def _xform_sample_time(self, prim: Usd.Prim) -> float | None:
+        """Earliest time sample of any xformOp on ``prim`` or its ancestors that has no default value."""
+        path = prim.GetPath()
+        if path in self._xform_times:
+            return self._xform_times[path]
+        best = None
+        xf = UsdGeom.Xformable(prim)
+        if xf:
+            for op in xf.GetOrderedXformOps():
+                attr = op.GetAttr()
+                if attr.GetNumTimeSamples() and not self._has_default(attr):
+                    t0 = attr.GetTimeSamples()[0]
+                    best = t0 if best is None else min(best, t0)
+        parent = prim.GetParent()
+        if parent and not parent.IsPseudoRoot():
+            up = self._xform_sample_time(parent)
+            if up is not None:
+                best = up if best is None else min(best, up)
+        self._xform_times[path] = best
+        return best
+
+    @staticmethod
+    def _has_default(attr: Usd.Attribute) -> bool:
+        """An authored default value (a schema fallback does not count)."""
+        return attr.GetResolveInfo(Usd.TimeCode.Default()).GetSource() == Usd.ResolveInfoSourceDefault
+
+    # ------------------------------------------------------------- traversal
+    def read(self) -> Scene:
+        for err in self.stage.GetCompositionErrors():
+            site = getattr(getattr(err, "rootSite", None), "path", None)
+            where = f" at {site}" if site is not None else ""
+            self.warn(f"composition error{where} (continuing with what composes): {err}")
+
+        mesh_prims, light_prims = self._collect()
+
+        blocks: list[_Block] = []
+        meshes: list[MeshInfo] = []
+        lights: list[LightInfo] = []
+        n_points = 0
+        n_faces = 0
+        for prim in mesh_prims:
+            got = self._read_mesh(prim)
+            if got is None:
+                continue
+            block, info = got
+            info.point_start, info.point_stop = n_points, n_points + block.points.shape[0]
+            info.face_start, info.face_stop = n_faces, n_faces + block.counts.shape[0]
+            n_points, n_faces = info.point_stop, info.face_stop
+            meshes.append(info)
+            blocks.append(block)
+        mesh_blocks = len(blocks)
+        for prim, light_type in light_prims:
+            block = self._read_light(prim, light_type)
+            if block is None:
+                continue
+            lights.append(LightInfo(str(prim.GetPath()), light_type, n_faces, n_faces + block.counts.shape[0]))
+            n_points += block.points.shape[0]
+            n_faces += block.counts.shape[0]
+            blocks.append(block)
+        return self._assemble(blocks, mesh_blocks, meshes, lights)
+
+    def _collect(self) -> tuple[list[Usd.Prim], list[tuple[Usd.Prim, str]]]:
+        """Meshes and Rect/Disk lights to read, after visibility, purpose and PointInstancer pruning."""
+        invisible = UsdGeom.Tokens.invisible
+        pruned_purposes = (UsdGeom.Tokens.guide, UsdGeom.Tokens.proxy)
+        predicate = Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)
+        prototype_roots: list[Sdf.Path] = []
+        meshes: list[Usd.Prim] = []
+        lights: list[tuple[Usd.Prim, str]] = []
+        it = iter(Usd.PrimRange(self.stage.GetPseudoRoot(), predicate))
+        for prim in it:
+            if prim.IsPseudoRoot():
+                continue
+            path = prim.GetPath()
+            if prototype_roots and any(path.HasPrefix(r) for r in prototype_roots):
+                it.PruneChildren()
+                continue
+            if prim.IsA(UsdGeom.Imageable):
+                img = UsdGeom.Imageable(prim)
+                if img.ComputeVisibility(self.tc) == invisible or self._locally_invisible(img):
+                    it.PruneChildren()
+                    continue
+                if img.ComputePurpose() in pruned_purposes:
+                    it.PruneChildren()
+                    continue
+            if prim.IsA(UsdGeom.PointInstancer):
+                targets = UsdGeom.PointInstancer(prim).GetPrototypesRel().GetForwardedTargets()
+                prototype_roots.extend(targets)
+                self.warn(
+                    f"{path}: instances of a PointInstancer are not baked "
+                    f"(its {len(targets)} prototype(s) and children are skipped)"
+                )
+                it.PruneChildren()
+                continue
+            is_mesh = prim.IsA(UsdGeom.Mesh)
+            if is_mesh:
+                meshes.append(prim)
+            if prim.HasAPI(UsdLux.LightAPI):
+                light_type = self._classify_light(prim, is_mesh)
+                if light_type is not None:
+                    lights.append((prim, light_type))
+        if prototype_roots:
+            # prototypes that live outside (and before) their PointInstancer
+            def outside(p: Usd.Prim) -> bool:
+                return not any(p.GetPath().HasPrefix(r) for r in prototype_roots)
+
+            meshes = [p for p in meshes if outside(p)]
+            lights = [(p, t) for p, t in lights if outside(p)]
+        return meshes, lights
+
+    def _locally_invisible(self, img: UsdGeom.Imageable) -> bool:
+        """For ``time=None``: visibility authored only as time samples, at its earliest sample."""
+        if self.time is not None:
+            return False
+        attr = img.GetVisibilityAttr()
+        tc = self.time_for(attr)
+        return tc != self.tc and attr.Get(tc) == UsdGeom.Tokens.invisible
+
+    def _classify_light(self, prim: Usd.Prim, is_mesh: bool) -> str | None:
+        path = prim.GetPath()
+        legacy = self._legacy_light_attributes(prim)
+        if legacy:
+            self.warn(
+                f"{path}: light attributes with pre-21.05 names ({', '.join(legacy)}) are not read; "
+                "author them as inputs:<name>"
+            )
+        if prim.IsA(UsdLux.RectLight):
+            return "RectLight"
+        if prim.IsA(UsdLux.DiskLight):
+            return "DiskLight"
+        if is_mesh:
+            self.warn(
+                f"{path}: MeshLightAPI emission is ignored (use an emissiveColor material); "
+                "the mesh is read as a surface"
+            )
+        else:
+            kind = prim.GetTypeName() or "untyped light"
+            self.warn(f"{path}: {kind} is ignored (only RectLight and DiskLight become emitters)")
+        return None
+
+    @staticmethod
+    def _legacy_light_attributes(prim: Usd.Prim) -> list[str]:
+        schema = set(prim.GetPrimDefinition().GetPropertyNames())
+        out = []
+        for attr in prim.GetAuthoredAttributes():
+            name = attr.GetName()
+            if not name.startswith("inputs:") and f"inputs:{name}" in schema:
+                out.append(name)
+        return sorted(out)
+
+    # ------------------------------------------------------------- meshes
+    def _read_mesh(self, prim: Usd.Prim) -> tuple[_Block, MeshInfo] | None:
+        mesh = UsdGeom.Mesh(prim)
+        path = str(prim.GetPath())
+        pts = self.get(mesh.GetPointsAttr())
+        fvc = self.get(mesh.GetFaceVertexCountsAttr())
+        fvi = self.get(mesh.GetFaceVertexIndicesAttr())
+        if pts is None or fvc is None or fvi is None or len(pts) == 0 or len(fvc) == 0:
+            self.warn(f"{path}: mesh has no points or no faces; skipped")
+            return None
+        local = np.array(pts, dtype=np.float64).reshape(-1, 3)
+        counts = np.array(fvc, dtype=np.int64).ravel()
+        indices = np.array(fvi, dtype=np.int64).ravel()
+        n_pts, n_authored = local.shape[0], counts.shape[0]
+        if counts.min() < 0:
+            raise SceneError(f"{path}: faceVertexCounts has negative entries; fix the mesh topology")
+        if int(counts.sum()) != indices.shape[0]:
+            raise SceneError(
+                f"{path}: faceVertexCounts sum to {int(counts.sum())} but faceVertexIndices has "
+                f"{indices.shape[0]} entries; fix the mesh topology"
+            )
+        if indices.size and (indices.min() < 0 or indices.max() >= n_pts):
+            bad = int(indices[(indices < 0) | (indices >= n_pts)][0])
+            raise SceneError(
+                f"{path}: faceVertexIndices entry {bad} is out of range for {n_pts} points; fix the mesh topology"
+            )
+        if not np.all(np.isfinite(local)):
+            raise SceneError(f"{path}: points contain NaN or infinite values; fix the mesh points")
+
+        keep = np.ones(n_authored, dtype=bool)
+        holes = self.get(mesh.GetHoleIndicesAttr())
+        if holes is not None and len(holes):
+            h = np.array(holes, dtype=np.int64).ravel()
+            bad = (h < 0) | (h >= n_authored)
+            if bad.any():
+                self.warn(f"{path}: {int(bad.sum())} holeIndices out of range ignored")
+            keep[h[~bad]] = False
+        small = counts < 3
+        if small.any():
+            self.warn(f"{path}: {int(small.sum())} face(s) with fewer than 3 vertices skipped")
+            keep &= ~small
+        if not keep.any():
+            self.warn(f"{path}: mesh has no faces left after holes and degenerate faces; skipped")
+            return None
+
+        world_from_local = self.world_from_local(prim)
+        world = _transform_points(local, world_from_local) * self.mpu
+        if not np.all(np.isfinite(world)):
+            raise SceneError(f"{path}: the world transform gives NaN or infinite points; fix the transform")
+        left = self.get(mesh.GetOrientationAttr()) == UsdGeom.Tokens.leftHanded
+        mirrored = bool(np.linalg.det(world_from_local[:3, :3]) < 0.0)
+        flip = left != mirrored
+
+        # CSR of the kept faces, reversed when flipping
+        offsets_all = np.zeros(n_authored + 1, dtype=np.int64)
+        np.cumsum(counts, out=offsets_all[1:])
+        kept = np.flatnonzero(keep)
+        kc = counts[kept]
+        offsets = np.zeros(kept.shape[0] + 1, dtype=np.int64)
+        np.cumsum(kc, out=offsets[1:])
+        n_corners = int(offsets[-1])
+        face_of = np.repeat(np.arange(kept.shape[0]), kc)
+        corner = np.arange(n_corners)
+        if flip:
+            corner = offsets[face_of] + offsets[face_of + 1] - 1 - corner
+        source_corner = offsets_all[kept][face_of] + (corner - offsets[face_of])
+        vertices = indices[source_corner]
+        triangles, triangle_face = triangulate_faces(world, offsets, vertices)
+
+        reflectance, emission, material_paths = self._mesh_materials(prim, mesh, counts, indices, n_pts)
+        double_sided = bool(self.get(mesh.GetDoubleSidedAttr()))
+        scheme = self.get(mesh.GetSubdivisionSchemeAttr())
+        info = MeshInfo(
+            prim_path=path,
+            instance_roots=self._instance_roots(prim),
+            point_start=0,
+            point_stop=0,
+            face_start=0,
+            face_stop=0,
+            world_from_local=world_from_local,
+            double_sided=double_sided,
+            flip_winding=flip,
+            subdivision_scheme=str(scheme) if scheme is not None else str(UsdGeom.Tokens.catmullClark),
+            material_paths=material_paths,
+        )
+        block = _Block(
+            points=world,
+            local_points=local,
+            counts=kc,
+            vertices=vertices,
+            kind=FACE_KIND_SURFACE,
+            source_index=kept,
+            reflectance=reflectance[kept],
+            emission=emission[kept],
+            double_sided=np.full(kept.shape[0], double_sided),
+            triangles=triangles,
+            triangle_face=triangle_face,
+        )
+        return block, info
+
+    @staticmethod
+    def _instance_roots(prim: Usd.Prim) -> tuple[str, ...]:
+        if not prim.IsInstanceProxy():
+            return ()
+        roots = []
+        q = prim.GetParent()
+        while q and not q.IsPseudoRoot():
+            if q.IsInstance():
+                roots.append(str(q.GetPath()))
+            q = q.GetParent()
+        return tuple(reversed(roots))
+
+    # ------------------------------------------------------------- materials
+    def _bound_material(self, prim: Usd.Prim) -> UsdShade.Material | None:
+        api = UsdShade.MaterialBindingAPI(prim)
+        for purpose in (UsdShade.Tokens.full, UsdShade.Tokens.preview):
+            material, _ = api.ComputeBoundMaterial(purpose)
+            if material:
+                return material
+        return None
+
+    def _mesh_materials(
+        self, prim: Usd.Prim, mesh: UsdGeom.Mesh, counts: np.ndarray, indices: np.ndarray, n_pts: int
+    ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
+        """Per authored face: reflectance (F, 3), emission (F, 3), and the bound material paths."""
+        path = str(prim.GetPath())
+        F = counts.shape[0]
+        materials: list[UsdShade.Material] = []
+        slot_of: dict[str, int] = {}
+        assign = np.full(F, -1, dtype=np.int64)
+
+        def slot(material: UsdShade.Material | None) -> int:
+            if material is None:
+                return -1
+            key = str(material.GetPath())
+            if key not in slot_of:
+                slot_of[key] = len(materials)
+                materials.append(material)
+            return slot_of[key]
+
+        assign[:] = slot(self._bound_material(prim))
+        for subset in UsdShade.MaterialBindingAPI(prim).GetMaterialBindSubsets():
+            sub_path = subset.GetPath()
+            element = self.get(subset.GetElementTypeAttr())
+            if element is not None and element != UsdGeom.Tokens.face:
+                self.warn(f"{sub_path}: materialBind GeomSubset of element type {element!r} ignored")
+                continue
+            ids = self.get(subset.GetIndicesAttr())
+            ids = np.array(ids if ids is not None else [], dtype=np.int64).ravel()
+            bad = (ids < 0) | (ids >= F)
+            if bad.any():
+                self.warn(f"{sub_path}: {int(bad.sum())} GeomSubset indices out of range for {F} faces ignored")
+                ids = ids[~bad]
+            # an unbound subset inherits the mesh's binding through ComputeBoundMaterial
+            assign[ids] = slot(self._bound_material(subset.GetPrim()))
+
+        reflectance = np.empty((F, 3), dtype=np.float64)
+        emission = np.zeros((F, 3), dtype=np.float64)
+        unresolved = assign < 0
+        primvar_cache: dict[str, np.ndarray | None] = {}
+
+        def primvar_faces(name: str) -> np.ndarray | None:
+            if name not in primvar_cache:
+                primvar_cache[name] = self._primvar_per_face(prim, name, counts, indices, n_pts)
+            return primvar_cache[name]
+
+        for s, material in enumerate(materials):
+            faces = assign == s
+            if not faces.any():
+                continue
+            surface = self._surface(material)
+            if surface is None:
+                unresolved |= faces
+                continue
+            label = f"material {material.GetPath()}"
+            diffuse = np.broadcast_to(surface.diffuse, (int(faces.sum()), 3))
+            if surface.diffuse_primvar is not None:
+                from_primvar = primvar_faces(surface.diffuse_primvar)
+                if from_primvar is not None:
+                    diffuse = from_primvar[faces]
+                    label = f"material {material.GetPath()} (primvars:{surface.diffuse_primvar})"
+            reflectance[faces] = self._check_reflectance(diffuse, path, label)
+            emission[faces] = self._check_emission(surface.emission, path, label)
+
+        if unresolved.any():
+            display = primvar_faces("displayColor")
+            if display is not None:
+                reflectance[unresolved] = self._check_reflectance(display[unresolved], path, "primvars:displayColor")
+            else:
+                reflectance[unresolved] = DEFAULT_REFLECTANCE
+        return reflectance, emission, tuple(str(m.GetPath()) for m in materials)
+
+    def _check_reflectance(self, rho: np.ndarray, prim_path: str, source: str) -> np.ndarray:
+        rho = np.asarray(rho, dtype=np.float64)
+        if not np.all(np.isfinite(rho)):
+            raise SceneError(f"{prim_path}: reflectance from {source} is NaN or infinite; fix the colour")
+        high, low = rho >= 1.0, rho < 0.0
+        if not (high.any() or low.any()):
+            return rho
+        worst = float(rho.max()) if high.any() else float(rho.min())
+        if not self.clamp:
+            what = ">= 1 (a surface cannot reflect all light)" if high.any() else "negative"
+            raise SceneError(
+                f"{prim_path}: reflectance from {source} is {what} (e.g. {worst:g}); "
+                "lower it below 1 or pass clamp_reflectance"
+            )
+        self.warn(
+            f"{prim_path}: reflectance from {source} outside [0, 1) (e.g. {worst:g}) "
+            f"clamped to [0, {MAX_CLAMPED_REFLECTANCE}]"
+        )
+        return np.clip(rho, 0.0, MAX_CLAMPED_REFLECTANCE)
+
+    @staticmethod
+    def _check_emission(le: np.ndarray, prim_path: str, source: str) -> np.ndarray:
+        le = np.asarray(le, dtype=np.float64)
+        if not np.all(np.isfinite(le)) or np.any(le < 0):
+            raise SceneError(
+                f"{prim_path}: emissiveColor from {source} is {le.tolist()}; emission must be finite and non-negative"
+            )
+        return le
+
+    def _surface(self, material: UsdShade.Material) -> _Surface | None:
+        """UsdPreviewSurface values of a material (cached); None means treat the faces as unbound."""
+        key = str(material.GetPath())
+        if key in self._surfaces:
+            return self._surfaces[key]
+        shader, _, _ = material.ComputeSurfaceSource()
+        surface = None
+        if not shader:
+            self.warn(
+                f"material {key}: no universal surface shader ({self._other_surfaces(material)}); "
+                "faces bound to it use displayColor or the default reflectance"
+            )
+        elif shader.GetShaderId() != "UsdPreviewSurface":
+            self.warn(
+                f"material {key}: surface shader {shader.GetPath()} is {self._describe_shader(shader)}, "
+                "not UsdPreviewSurface; faces bound to it use displayColor or the default reflectance"
+            )
+        else:
+            notes: list[str] = []
+            diffuse, primvar = self._preview_input(shader, "diffuseColor", notes)
+            emission, _ = self._preview_input(shader, "emissiveColor", notes)
+            if notes:
+                self.warn(f"material {key}: {'; '.join(notes)}")
+            surface = _Surface(diffuse=diffuse, emission=emission, diffuse_primvar=primvar)
+        self._surfaces[key] = surface
+        return surface
+
+    @staticmethod
+    def _describe_shader(shader: UsdShade.Shader) -> str:
+        sid = shader.GetShaderId()
+        if sid:
+            return f"id {sid}"
+        for ctx in ("glslfx", "mtlx", "osl", ""):
+            asset = shader.GetSourceAsset(ctx)
+            if asset and asset.path:
+                return f"source asset {asset.path}"
+        return "a shader without info:id"
+
+    def _other_surfaces(self, material: UsdShade.Material) -> str:
+        found = []
+        for output in material.GetSurfaceOutputs():
+            for info in output.GetConnectedSources()[0] if output.HasConnectedSource() else ():
+                ctx = output.GetBaseName().rpartition(":")[0] or "universal"
+                found.append(f"{ctx}: {self._describe_shader(UsdShade.Shader(info.source.GetPrim()))}")
+        return "found " + ", ".join(found) if found else "none connected"
+
+    def _preview_input(self, shader: UsdShade.Shader, name: str, notes: list[str]) -> tuple[np.ndarray, str | None]:
+        """Value of a UsdPreviewSurface colour input, following connections.
+
+        Returns (rgb, primvar): ``primvar`` names the primvar a UsdPrimvarReader
+        feeding the input reads (the caller uses it when the mesh has it).
+        """
+        default = np.array(PREVIEW_SURFACE_DEFAULTS[name], dtype=np.float64)
+        inp = shader.GetInput(name)
+        if not inp:
+            return default, None
+        own = _as_rgb(self.get(inp.GetAttr()))
+        for attr in inp.GetValueProducingAttributes():
+            if UsdShade.Input.IsInput(attr):
+                value = _as_rgb(self.get(attr))
+                if value is not None:
+                    return value, None
+                continue
+            node = UsdShade.Shader(attr.GetPrim())
+            node_id = node.GetShaderId() or ""
+            fallback_input = node.GetInput("fallback")
+            fallback = _as_rgb(self.get(fallback_input.GetAttr())) if fallback_input else None
+            if fallback is not None and not fallback_input.GetAttr().HasAuthoredValue():
+                fallback = None
+            if node_id.startswith(_PRIMVAR_READER_PREFIX):
+                varname_input = node.GetInput("varname")
+                varname = self.get(varname_input.GetAttr()) if varname_input else None
+                value = fallback if fallback is not None else own if own is not None else default
+                return value, (str(varname) if varname else None)
+            if fallback is not None:
+                value, used = fallback, "its inputs:fallback"
+            elif own is not None:
+                value, used = own, f"the authored inputs:{name}"
+            else:
+                value, used = default, "the UsdPreviewSurface default"
+            kind = f"texture {node.GetPath()}" if "Texture" in node_id else f"shader {node.GetPath()}"
+            notes.append(
+                f"inputs:{name} is connected to {kind} ({node_id or self._describe_shader(node)}), "
+                f"which is not evaluated; using {used} {value.tolist()}"
+            )
+            return value, None
+        return (own if own is not None else default), None
+
+    def _primvar_per_face(
+        self, prim: Usd.Prim, name: str, counts: np.ndarray, indices: np.ndarray, n_pts: int
+    ) -> np.ndarray | None:
+        """Per authored face mean (F, 3) of a colour primvar, any interpolation; None if unusable."""
+        pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
+        if not pv or not pv.HasValue():
+            return None
+        path = prim.GetPath()
+        values = pv.ComputeFlattened(self.time_for(pv.GetAttr()))
+        if values is None:
+            self.warn(f"{path}: primvars:{name} cannot be flattened (bad indices?); ignored")
+            return None
+        if len(values) == 0:
+            return None
+        try:
+            v = np.array(values, dtype=np.float64)
+        except (TypeError, ValueError):
+            self.warn(f"{path}: primvars:{name} is not numeric; ignored")
+            return None
+        if v.ndim == 1:
+            v = np.repeat(v[:, None], 3, axis=1) if pv.GetElementSize() == 1 else v.reshape(-1, pv.GetElementSize())
+        if v.ndim != 2 or v.shape[1] < 3:
+            self.warn(f"{path}: primvars:{name} does not hold colours; ignored")
+            return None
+        v = v[:, :3]
+        F = counts.shape[0]
+        interp = pv.GetInterpolation()
+        if interp == UsdGeom.Tokens.constant:
+            return np.repeat(v[:1], F, axis=0)
+        if interp == UsdGeom.Tokens.uniform:
+            if v.shape[0] != F:
+                self.warn(f"{path}: uniform primvars:{name} has {v.shape[0]} values for {F} faces; ignored")
+                return None
+            return v
+        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+            if v.shape[0] != n_pts:
+                self.warn(f"{path}: {interp} primvars:{name} has {v.shape[0]} values for {n_pts} points; ignored")
+                return None
+            corner_values = v[indices]
+        elif interp == UsdGeom.Tokens.faceVarying:
+            if v.shape[0] != indices.shape[0]:
+                self.warn(
+                    f"{path}: faceVarying primvars:{name} has {v.shape[0]} values for {indices.shape[0]} "
+                    "face corners; ignored"
+                )
+                return None
+            corner_values = v
+        else:
+            self.warn(f"{path}: primvars:{name} has unknown interpolation {interp!r}; ignored")
+            return None
+        csum = np.zeros((corner_values.shape[0] + 1, 3))
+        np.cumsum(corner_values, axis=0, out=csum[1:])
+        ends = np.cumsum(counts)
+        sums = csum[ends] - csum[ends - counts]
+        return sums / np.maximum(counts, 1)[:, None]
+
+    # ------------------------------------------------------------- lights
+    def _read_light(self, prim: Usd.Prim, light_type: str) -> _Block | None:
+        path = prim.GetPath()
+        if light_type == "RectLight":
+            lux = UsdLux.RectLight(prim)
+            w = self._light_size(prim, "width", lux.GetWidthAttr())
+            h = self._light_size(prim, "height", lux.GetHeightAttr())
+            # corners in the local XY plane, ordered so the right-hand normal is local -Z
+            local = np.array(
+                [[-w / 2, -h / 2, 0.0], [-w / 2, h / 2, 0.0], [w / 2, h / 2, 0.0], [w / 2, -h / 2, 0.0]]
+            )
+        else:
+            lux = UsdLux.DiskLight(prim)
+            r = self._light_size(prim, "radius", lux.GetRadiusAttr())
+            n = self.disk_segments
+            # regular n-gon with the disk's area: (n/2) R^2 sin(2 pi/n) = pi r^2; clockwise seen from +Z
+            R = r * math.sqrt(2.0 * math.pi / (n * math.sin(2.0 * math.pi / n)))
+            angle = -2.0 * math.pi * np.arange(n) / n
+            local = np.stack([R * np.cos(angle), R * np.sin(angle), np.zeros(n)], axis=1)
+        if prim.HasAPI(UsdLux.ShapingAPI):
+            self.warn(f"{path}: ShapingAPI (cone, focus, IES) is ignored; the light is read as Lambertian")
+        if light_type == "RectLight":
+            tex = self.get(lux.GetTextureFileAttr())
+            if tex is not None and tex.path:
+                self.warn(f"{path}: inputs:texture:file is ignored; the light is read with its uniform colour")
+
+        world_from_local = self.world_from_local(prim)
+        if np.linalg.det(world_from_local[:3, :3]) < 0.0:
+            local = local[::-1].copy()  # a mirror flips the right-hand normal; restore "front = emitting side"
+        world = _transform_points(local, world_from_local) * self.mpu
+        area = polygon_area(world) if np.all(np.isfinite(world)) else float("nan")
+        if not (area > 0.0 and math.isfinite(area)):
+            self.warn(f"{path}: {light_type} has zero or undefined area ({area:g} m^2); skipped")
+            return None
+
+        intensity = float(self.get(lux.GetIntensityAttr()))
+        exposure = float(self.get(lux.GetExposureAttr()))
+        colour = _as_rgb(self.get(lux.GetColorAttr()))
+        radiance = intensity * 2.0**exposure * colour
+        if bool(self.get(lux.GetEnableColorTemperatureAttr())):
+            kelvin = float(self.get(lux.GetColorTemperatureAttr()))
+            try:
+                radiance = radiance * blackbody_rgb(kelvin)
+            except RadiosityError as exc:
+                raise SceneError(f"{path}: inputs:colorTemperature {kelvin!r}: {exc}") from None
+        if bool(self.get(lux.GetNormalizeAttr())):
+            radiance = radiance / area
+        if not np.all(np.isfinite(radiance)) or np.any(radiance < 0):
+            raise SceneError(
+                f"{path}: {light_type} radiance {radiance.tolist()} is negative or not finite; "
+                "check inputs:intensity, exposure and color"
+            )
+        n = local.shape[0]
+        return _Block(
+            points=world,
+            local_points=local,
+            counts=np.array([n], dtype=np.int64),
+            vertices=np.arange(n, dtype=np.int64),
+            kind=FACE_KIND_LIGHT,
+            source_index=np.zeros(1, dtype=np.int64),
+            reflectance=np.zeros((1, 3)),
+            emission=radiance.reshape(1, 3),
+            double_sided=np.zeros(1, dtype=bool),
+            triangles=np.stack([np.zeros(n - 2), np.arange(1, n - 1), np.arange(2, n)], axis=1).astype(np.int64),
+            triangle_face=np.zeros(n - 2, dtype=np.int64),
+        )
+
+    def _light_size(self, prim: Usd.Prim, name: str, attr: Usd.Attribute) -> float:
+        value = float(self.get(attr))
+        if value < 0:
+            # a negative size would mirror the polygon and turn its emitting side around
+            self.warn(f"{prim.GetPath()}: inputs:{name} is negative ({value:g}); its absolute value is used")
+        return abs(value)
+
+    # ------------------------------------------------------------- assembly
+    def _assemble(
+        self, blocks: list[_Block], mesh_blocks: int, meshes: list[MeshInfo], lights: list[LightInfo]
+    ) -> Scene:
+        def cat(arrays, dtype, shape_tail=()):
+            if not arrays:
+                return np.zeros((0,) + shape_tail, dtype=dtype)
+            return np.ascontiguousarray(np.concatenate(arrays), dtype=dtype)
+
+        n_pts = np.cumsum([0] + [b.points.shape[0] for b in blocks])
+        n_faces = np.cumsum([0] + [b.counts.shape[0] for b in blocks])
+        counts = cat([b.counts for b in blocks], np.int64)
+        if counts.sum() >= np.iinfo(np.int32).max or n_pts[-1] >= np.iinfo(np.int32).max:
+            raise SceneError(f"{self.stage.GetRootLayer().identifier}: scene too large for int32 indices")
+        offsets = np.zeros(counts.shape[0] + 1, dtype=np.int32)
+        np.cumsum(counts, out=offsets[1:])
+        face_mesh = [np.full(b.counts.shape[0], i if i < mesh_blocks else -1) for i, b in enumerate(blocks)]
+        face_light = [
+            np.full(b.counts.shape[0], i - mesh_blocks if i >= mesh_blocks else -1) for i, b in enumerate(blocks)
+        ]
+        scene = Scene(
+            meters_per_unit=self.mpu,
+            up_axis=self.up_axis,
+            time_code=self.time,
+            root_layer=str(self.stage.GetRootLayer().identifier),
+            points=cat([b.points for b in blocks], np.float64, (3,)),
+            local_points=cat([b.local_points for b in blocks], np.float64, (3,)),
+            face_offsets=offsets,
+            face_vertices=cat([b.vertices + n_pts[i] for i, b in enumerate(blocks)], np.int32),
+            face_kind=cat([np.full(b.counts.shape[0], b.kind) for b in blocks], np.int8),
+            face_mesh=cat(face_mesh, np.int32),
+            face_light=cat(face_light, np.int32),
+            face_source_index=cat([b.source_index for b in blocks], np.int32),
+            face_reflectance=cat([b.reflectance for b in blocks], np.float64, (3,)),
+            face_emission=cat([b.emission for b in blocks], np.float64, (3,)),
+            face_double_sided=cat([b.double_sided for b in blocks], np.bool_),
+            triangles=cat([b.triangles + n_pts[i] for i, b in enumerate(blocks)], np.int32, (3,)),
+            triangle_face=cat([b.triangle_face + n_faces[i] for i, b in enumerate(blocks)], np.int32),
+            meshes=meshes,
+            lights=lights,
+            warnings=self.warnings,
+        )
+        scene.validate()
+        return scene
