@@ -1,0 +1,710 @@
+"""Write a radiosity bake back to USD, and check what was written.
+
+The output is a new layer that composes *over* the input: its ``subLayerPaths``
+holds the input (relative to the output's directory when possible), so every
+opinion in the output is stronger than every opinion of the input's root layer
+stack.  The input file is only ever opened for reading.  With ``flatten=True``
+the overlay is composed in memory with the input and ``UsdStage.Flatten()`` is
+written instead: one standalone stage, no reference to the input.
+
+What is authored, per baked mesh (``MeshBake``)
+-----------------------------------------------
+* every instanceable ancestor of the mesh gets ``over ... (instanceable = false)``:
+  opinions authored under an instance are ignored by composition, so the
+  occurrence has to stop being an instance before it can be edited.  The writer
+  de-instances the roots the caller lists *and* every instanceable ancestor it
+  finds on the input stage (nested instancing included), outermost first;
+* ``over`` at the mesh with ``points``, ``faceVertexCounts``, ``faceVertexIndices``,
+  ``extent`` (from the new points, local space), ``uniform token subdivisionScheme
+  = "none"`` (the bake is the control cage itself: subdividing it again would
+  move the points away from the baked values), ``primvars:displayColor``
+  (``color3f[]``, ``vertex``) and the raw radiance ``primvars:radiosity:radiance``
+  (``color3f[]``, ``vertex``, W sr^-1 m^-2, linear).  ``orientation`` is left as
+  authored: ``MeshBake.face_vertex_indices`` is already in that orientation.
+  ``doubleSided`` is authored only when ``MeshBake.double_sided`` is given.
+
+Everything is authored as a *default* value.  A default in a stronger layer
+wins over time samples (and splines) in weaker layers, so time-sampled input
+values (``points.timeSamples``, topology that exists only as samples) are
+overridden at every time code too.
+
+Attributes whose element count depends on the old topology
+----------------------------------------------------------
+They would no longer match the new points and faces, so each one that has an
+authored value on the composed input prim gets an ``Sdf.ValueBlock`` default
+in the output layer (which blocks weaker defaults *and* time samples):
+
+* ``holeIndices``, ``cornerIndices``, ``cornerSharpnesses``, ``creaseIndices``,
+  ``creaseLengths``, ``creaseSharpnesses``, ``normals``, ``velocities``,
+  ``accelerations``;
+* every primvar with interpolation ``uniform``, ``varying``, ``vertex`` or
+  ``faceVarying`` (``primvars:normals``, ``primvars:st``, ``primvars:skel:*``,
+  ``displayOpacity`` ...), and its ``:indices``.  ``constant`` primvars are kept.
+  ``primvars:displayColor`` and the radiance primvar are overwritten instead; their
+  old ``:indices`` are blocked (stale indices would otherwise re-index the new
+  values), and an authored ``elementSize`` is reset to 1.
+
+GeomSubsets under the mesh are made **inactive** (``active = false``) rather
+than having their ``indices`` blocked.  A subset with blocked indices is still
+a member of its family, and a ``partition`` family (e.g. ``materialBind``) that
+covers no faces fails ``usdGeomValidators:SubsetFamilies``; an inactive subset
+is simply not there, for validators, for material binding and for usdview,
+which then draws the whole mesh with the mesh's own binding.  When the caller
+knows which input face every new face came from (``MeshBake.face_parent``),
+face subsets are kept and their ``indices`` remapped to the new faces instead,
+so per-face material bindings survive; subsets of other element types are
+still deactivated.
+
+Stage metrics
+-------------
+Stage-level metadata is read from the root layer only, so the output layer
+copies the input root layer's ``metersPerUnit``, ``upAxis``, ``defaultPrim``,
+``start/endTimeCode``, ``timeCodesPerSecond``/``framesPerSecond`` (a different
+rate would rescale the input's time samples), ``kilogramsPerUnit``, colour
+configuration, ``expressionVariables`` (variable expressions in the input are
+evaluated against the root layer's variables) and friends, where authored.
+``metersPerUnit`` and ``upAxis`` are always written, as composed (fallbacks
+included), so the output declares them.
+
+Writing is atomic: the layer is exported to a temporary file with the same
+extension in the output's directory, then ``os.replace``-d over the output; on
+any failure the temporary file is removed and no (partial) output is left.
+
+Validation
+----------
+``validate_output`` opens the output as a stage and runs every validator of
+``pxr.UsdValidation``'s registry that loads (``validator_names()``; with
+usd-core 26.11 all 30 registered validators load: usdValidation, usdGeom,
+usdShade, usdLux, usdSkel, usdMedia, usdPhysics and usdUtils validators), keeps
+their *errors* (not warnings), and adds its own mesh checks over every mesh,
+instance proxies included: ``UsdGeom.Mesh.ValidateTopology``, ``holeIndices``
+in range, face-subset indices in range, and the element count of every
+non-constant primvar (vertex/varying = points, uniform = faces, faceVarying =
+face-vertices, times ``elementSize``; indexed primvars: indices count and range),
+at the default time and at every authored time sample.  ``baseline=`` names the
+input so problems the input already has (missing textures, a missing
+``defaultPrim``, MaterialX references that usd-core cannot compose) are not
+blamed on the output.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import os
+import secrets
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation, Vt
+
+from ..errors import OutputError, SceneError
+
+#: name of the raw outgoing radiance primvar (W sr^-1 m^-2, linear, per vertex)
+RADIANCE_PRIMVAR = "primvars:radiosity:radiance"
+DISPLAY_COLOR_PRIMVAR = "primvars:displayColor"
+
+#: file extensions the writer can produce (``.usd`` is written as crate)
+USD_EXTENSIONS = (".usda", ".usdc", ".usd")
+
+#: non-primvar Mesh attributes whose element count depends on the topology
+TOPOLOGY_DEPENDENT_ATTRIBUTES = (
+    "holeIndices",
+    "cornerIndices",
+    "cornerSharpnesses",
+    "creaseIndices",
+    "creaseLengths",
+    "creaseSharpnesses",
+    "normals",
+    "velocities",
+    "accelerations",
+)
+
+#: primvar interpolations whose element count depends on the topology
+_TOPOLOGY_INTERPOLATIONS = frozenset(("uniform", "varying", "vertex", "faceVarying"))
+
+#: root-layer (stage) metadata copied from the input when authored there
+STAGE_METADATA_KEYS = (
+    "defaultPrim",
+    "metersPerUnit",
+    "upAxis",
+    "kilogramsPerUnit",
+    "startTimeCode",
+    "endTimeCode",
+    "startFrame",
+    "endFrame",
+    "timeCodesPerSecond",
+    "framesPerSecond",
+    "framePrecision",
+    "colorConfiguration",
+    "colorManagementSystem",
+    "renderSettingsPrimPath",
+    "expressionVariables",
+    "fallbackPrimTypes",
+)
+
+
+@dataclass
+class MeshBake:
+    """The baked result for one ``UsdGeom.Mesh`` occurrence.
+
+    ``n`` points, ``f`` faces, ``k = face_vertex_counts.sum()`` face-vertices.
+    """
+
+    prim_path: str
+    """Path of the mesh on the composed input stage (may be inside an instance)."""
+    instance_roots: tuple[str, ...]
+    """Instanceable ancestors to de-instance, outermost first; ``()`` if none."""
+    points: np.ndarray
+    """(n, 3) float64, the mesh's local space, stage units."""
+    face_vertex_counts: np.ndarray
+    """(f,) int32, every count >= 3."""
+    face_vertex_indices: np.ndarray
+    """(k,) int32 into ``points``, in the mesh's authored orientation."""
+    radiance: np.ndarray
+    """(n, 3) float64 outgoing radiance, linear, W sr^-1 m^-2."""
+    display_color: np.ndarray
+    """(n, 3) float64, linear, what viewers should show."""
+    face_parent: np.ndarray | None = None
+    """Optional (f,) int32: index of the input face (in the input's
+    ``faceVertexCounts``) each new face lies in.  When given, face GeomSubsets
+    are remapped instead of deactivated."""
+    double_sided: bool | None = None
+    """Optional: author ``uniform bool doubleSided`` with this value (e.g. False
+    when the bake holds separate front and back faces); ``None`` leaves it as
+    authored."""
+
+
+# --------------------------------------------------------------------------- writing
+def write_bake(
+    input_path,
+    output_path,
+    meshes: list[MeshBake],
+    *,
+    custom_layer_data: dict,
+    flatten: bool = False,
+) -> None:
+    """Write ``meshes`` as a layer over ``input_path`` (or flattened) to ``output_path``.
+
+    Raises ``OutputError`` (one line, naming the path or prim) for a bad output
+    path, inconsistent ``MeshBake`` data or unsupported ``custom_layer_data``;
+    ``SceneError`` when the input cannot be opened.  The input is never modified.
+    """
+    input_abs, output_abs, ext = _check_paths(input_path, output_path)
+    stage = _open_input(input_abs)
+    _check_not_a_dependency(stage, output_abs)
+    dictionary = _to_vt_dictionary(custom_layer_data, "customLayerData")
+
+    output_dir = os.path.dirname(output_abs)
+    sublayer = input_abs if flatten else _relative_asset_path(input_abs, output_dir)
+    layer = Sdf.Layer.CreateAnonymous("radiosity_bake" + ext)
+    layer.subLayerPaths.append(sublayer)
+    _copy_stage_metadata(stage, layer)
+    layer.customLayerData = dictionary
+
+    seen: set[str] = set()
+    for bake in meshes:
+        if bake.prim_path in seen:
+            raise OutputError(f"{bake.prim_path}: baked twice; give each mesh occurrence one MeshBake")
+        seen.add(bake.prim_path)
+        _author_mesh(layer, stage, bake)
+
+    if flatten:
+        composed = Usd.Stage.Open(layer, load=Usd.Stage.LoadAll)
+        result = composed.Flatten(False)
+    else:
+        result = layer
+    _export_atomically(result, output_abs, ext)
+
+
+def _check_paths(input_path, output_path) -> tuple[str, str, str]:
+    input_abs = os.path.abspath(os.fspath(input_path))
+    output_abs = os.path.abspath(os.fspath(output_path))
+    if not os.path.isfile(input_abs):
+        raise SceneError(f"{input_abs}: input file not found")
+    ext = os.path.splitext(output_abs)[1].lower()
+    if ext not in USD_EXTENSIONS:
+        raise OutputError(
+            f"{output_abs}: unsupported output extension {ext or '(none)'!r}; use one of {', '.join(USD_EXTENSIONS)}"
+        )
+    if os.path.realpath(input_abs) == os.path.realpath(output_abs) or (
+        os.path.exists(output_abs) and os.path.samefile(input_abs, output_abs)
+    ):
+        raise OutputError(f"{output_abs}: output is the input file; choose another output path")
+    if os.path.isdir(output_abs):
+        raise OutputError(f"{output_abs}: output path is a directory; give a file name ending in {ext or '.usda'}")
+    output_dir = os.path.dirname(output_abs)
+    if not os.path.isdir(output_dir):
+        raise OutputError(f"{output_abs}: output directory {output_dir} does not exist; create it first")
+    if not os.access(output_dir, os.W_OK | os.X_OK):
+        raise OutputError(f"{output_abs}: output directory {output_dir} is not writable")
+    return input_abs, output_abs, ext
+
+
+def _open_input(input_abs: str) -> Usd.Stage:
+    try:
+        stage = Usd.Stage.Open(input_abs, load=Usd.Stage.LoadAll)
+    except Tf.ErrorException as e:
+        raise SceneError(f"{input_abs}: cannot open as a USD stage: {_one_line(str(e))}") from None
+    if stage is None:
+        raise SceneError(f"{input_abs}: cannot open as a USD stage")
+    return stage
+
+
+def _check_not_a_dependency(stage: Usd.Stage, output_abs: str) -> None:
+    """Refuse to overwrite a layer the input itself is composed from."""
+    out_real = os.path.realpath(output_abs)
+    for used in stage.GetUsedLayers():
+        real = used.realPath
+        if real and os.path.realpath(real) == out_real:
+            raise OutputError(
+                f"{output_abs}: the input stage is composed from this file; choose another output path"
+            )
+
+
+def _relative_asset_path(target: str, anchor_dir: str) -> str:
+    """``target`` as an asset path relative to ``anchor_dir`` (``./x`` or ``../x``).
+
+    Relative only when the two share a directory below the file-system root
+    (so moving a project folder keeps the output working); absolute otherwise.
+    """
+    target_real, anchor_real = os.path.realpath(target), os.path.realpath(anchor_dir)
+    try:
+        common = os.path.commonpath([target_real, anchor_real])
+    except ValueError:  # different drives on Windows
+        return Path(target_real).as_posix()
+    if os.path.dirname(common) == common:  # only the root (or drive) in common
+        return Path(target_real).as_posix()
+    rel = Path(os.path.relpath(target_real, anchor_real)).as_posix()
+    return rel if rel.startswith("../") else "./" + rel
+
+
+def _copy_stage_metadata(stage: Usd.Stage, layer: Sdf.Layer) -> None:
+    src = stage.GetRootLayer().pseudoRoot
+    dst = layer.pseudoRoot
+    for key in STAGE_METADATA_KEYS:
+        if src.HasInfo(key):
+            dst.SetInfo(key, src.GetInfo(key))
+    # always declare the metrics, as composed (fallbacks included)
+    if not dst.HasInfo("metersPerUnit"):
+        dst.SetInfo("metersPerUnit", float(UsdGeom.GetStageMetersPerUnit(stage)))
+    if not dst.HasInfo("upAxis"):
+        dst.SetInfo("upAxis", str(UsdGeom.GetStageUpAxis(stage)))
+
+
+def _author_mesh(layer: Sdf.Layer, stage: Usd.Stage, bake: MeshBake) -> None:
+    path = bake.prim_path
+    if not Sdf.Path.IsValidPathString(path) or not (Sdf.Path(path).IsAbsolutePath() and Sdf.Path(path).IsPrimPath()):
+        raise OutputError(f"{path!r}: not an absolute prim path")
+    prim = stage.GetPrimAtPath(path)
+    if not prim:
+        raise OutputError(f"{path}: no such prim on the input stage")
+    if not prim.IsA(UsdGeom.Mesh):
+        raise OutputError(f"{path}: is a {prim.GetTypeName() or 'typeless prim'}, not a Mesh")
+    points, counts, indices, radiance, display = _checked_arrays(bake)
+    old_face_count = _face_count(UsdGeom.Mesh(prim))
+    face_parent = _checked_face_parent(bake, counts.shape[0], old_face_count)
+
+    # 1. de-instance: every instanceable ancestor, outermost first
+    for root in _instance_roots(prim, bake):
+        Sdf.CreatePrimInLayer(layer, root).instanceable = False
+
+    # 2. the new geometry and colours
+    spec = Sdf.CreatePrimInLayer(layer, path)
+    T = Sdf.ValueTypeNames
+    _set(spec, "points", T.Point3fArray, Vt.Vec3fArray.FromNumpy(points))
+    _set(spec, "faceVertexCounts", T.IntArray, Vt.IntArray.FromNumpy(counts))
+    _set(spec, "faceVertexIndices", T.IntArray, Vt.IntArray.FromNumpy(indices))
+    extent = np.stack([points.min(axis=0), points.max(axis=0)])
+    _set(spec, "extent", T.Float3Array, Vt.Vec3fArray.FromNumpy(extent))
+    _set(spec, "subdivisionScheme", T.Token, UsdGeom.Tokens.none, variability=Sdf.VariabilityUniform)
+    if bake.double_sided is not None:
+        _set(spec, "doubleSided", T.Bool, bool(bake.double_sided), variability=Sdf.VariabilityUniform)
+    authored = {
+        DISPLAY_COLOR_PRIMVAR: _set(spec, DISPLAY_COLOR_PRIMVAR, T.Color3fArray, Vt.Vec3fArray.FromNumpy(display)),
+        RADIANCE_PRIMVAR: _set(spec, RADIANCE_PRIMVAR, T.Color3fArray, Vt.Vec3fArray.FromNumpy(radiance), custom=True),
+    }
+    for attr_spec in authored.values():
+        attr_spec.SetInfo("interpolation", UsdGeom.Tokens.vertex)
+
+    # 3. block what the new topology invalidates
+    for name in TOPOLOGY_DEPENDENT_ATTRIBUTES:
+        _block_if_authored(spec, prim.GetAttribute(name))
+    for pv in UsdGeom.PrimvarsAPI(prim).GetPrimvars():
+        name = pv.GetAttr().GetName()
+        if name in authored:
+            _block_if_authored(spec, pv.GetIndicesAttr())
+            if pv.HasAuthoredElementSize() and pv.GetElementSize() != 1:
+                authored[name].SetInfo("elementSize", 1)
+        elif pv.GetInterpolation() in _TOPOLOGY_INTERPOLATIONS:
+            _block_if_authored(spec, pv.GetAttr())
+            _block_if_authored(spec, pv.GetIndicesAttr())
+
+    # 4. GeomSubsets: remap face subsets when the parent faces are known, else deactivate
+    for child in prim.GetFilteredChildren(Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+        if not child.IsA(UsdGeom.Subset):
+            continue
+        subset = UsdGeom.Subset(child)
+        child_spec = Sdf.CreatePrimInLayer(layer, child.GetPath())
+        if face_parent is not None and subset.GetElementTypeAttr().Get() == UsdGeom.Tokens.face:
+            old = _resolved_array(subset.GetIndicesAttr())
+            new = np.flatnonzero(np.isin(face_parent, np.asarray(old, dtype=np.int64))).astype(np.int32)
+            _set(child_spec, "indices", T.IntArray, Vt.IntArray.FromNumpy(new))
+        else:
+            child_spec.active = False
+
+
+def _checked_arrays(bake: MeshBake):
+    path = bake.prim_path
+
+    def as_array(name, value, dtype, ndim):
+        try:
+            a = np.asarray(value)
+        except Exception:  # noqa: BLE001 - anything numpy refuses is a bad input
+            raise OutputError(f"{path}: MeshBake.{name} is not an array") from None
+        if a.ndim != ndim or (ndim == 2 and a.shape[1] != 3):
+            want = "(n, 3)" if ndim == 2 else "(m,)"
+            raise OutputError(f"{path}: MeshBake.{name} has shape {a.shape}, expected {want}")
+        if dtype is np.int32:
+            if a.size and not np.issubdtype(a.dtype, np.integer):
+                raise OutputError(f"{path}: MeshBake.{name} must hold integers, got {a.dtype}")
+            if a.size and (a.min() < np.iinfo(np.int32).min or a.max() > np.iinfo(np.int32).max):
+                raise OutputError(f"{path}: MeshBake.{name} does not fit in int32")
+            return np.ascontiguousarray(a, dtype=np.int32)
+        if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+            raise OutputError(f"{path}: MeshBake.{name} must hold real numbers, got {a.dtype}")
+        f = np.ascontiguousarray(a, dtype=np.float32)
+        if not np.all(np.isfinite(f)):
+            raise OutputError(f"{path}: MeshBake.{name} has NaN or infinite values (or values beyond float32)")
+        return f
+
+    points = as_array("points", bake.points, np.float32, 2)
+    counts = as_array("face_vertex_counts", bake.face_vertex_counts, np.int32, 1)
+    indices = as_array("face_vertex_indices", bake.face_vertex_indices, np.int32, 1)
+    radiance = as_array("radiance", bake.radiance, np.float32, 2)
+    display = as_array("display_color", bake.display_color, np.float32, 2)
+    n = points.shape[0]
+    if counts.shape[0] == 0:
+        raise OutputError(f"{path}: MeshBake has no faces")
+    if counts.min() < 3:
+        raise OutputError(f"{path}: MeshBake.face_vertex_counts has a face with fewer than 3 vertices")
+    if int(counts.sum()) != indices.shape[0]:
+        raise OutputError(
+            f"{path}: MeshBake.face_vertex_counts sums to {int(counts.sum())} "
+            f"but face_vertex_indices has {indices.shape[0]} entries"
+        )
+    if indices.min() < 0 or indices.max() >= n:
+        raise OutputError(f"{path}: MeshBake.face_vertex_indices out of range [0, {n})")
+    for name, a in (("radiance", radiance), ("display_color", display)):
+        if a.shape[0] != n:
+            raise OutputError(f"{path}: MeshBake.{name} has {a.shape[0]} rows, expected one per point ({n})")
+    return points, counts, indices, radiance, display
+
+
+def _checked_face_parent(bake: MeshBake, n_faces: int, old_face_count: int) -> np.ndarray | None:
+    if bake.face_parent is None:
+        return None
+    fp = np.asarray(bake.face_parent)
+    if fp.shape != (n_faces,) or (fp.size and not np.issubdtype(fp.dtype, np.integer)):
+        raise OutputError(f"{bake.prim_path}: MeshBake.face_parent must be ({n_faces},) integers, got {fp.shape} {fp.dtype}")
+    if fp.size and (fp.min() < 0 or fp.max() >= old_face_count):
+        raise OutputError(f"{bake.prim_path}: MeshBake.face_parent out of range [0, {old_face_count}) of the input faces")
+    return fp.astype(np.int64)
+
+
+def _instance_roots(prim: Usd.Prim, bake: MeshBake) -> list[str]:
+    """Caller's roots plus every instanceable ancestor found on the stage, outermost first."""
+    mesh_path = prim.GetPath()
+    roots: set[Sdf.Path] = set()
+    for root in bake.instance_roots:
+        p = Sdf.Path(root) if Sdf.Path.IsValidPathString(root) else Sdf.Path()
+        if p.isEmpty or not p.IsPrimPath() or not mesh_path.HasPrefix(p):
+            raise OutputError(f"{bake.prim_path}: instance root {root!r} is not an ancestor of the mesh")
+        roots.add(p)
+    q = prim
+    while q and not q.IsPseudoRoot():
+        if q.IsInstance():
+            roots.add(q.GetPath())
+        q = q.GetParent()
+    return [str(p) for p in sorted(roots, key=lambda p: p.pathElementCount)]
+
+
+def _face_count(mesh: UsdGeom.Mesh) -> int:
+    return len(_resolved_array(mesh.GetFaceVertexCountsAttr()))
+
+
+def _resolved_array(attr: Usd.Attribute):
+    """Value at the default time, else at the earliest time sample, else empty."""
+    value = attr.Get(Usd.TimeCode.Default())
+    if value is None:
+        samples = attr.GetTimeSamples()
+        if samples:
+            value = attr.Get(samples[0])
+    return value if value is not None else []
+
+
+def _set(spec: Sdf.PrimSpec, name: str, type_name, value, *, variability=Sdf.VariabilityVarying, custom=False):
+    attr = spec.attributes.get(name)
+    if attr is None:
+        attr = Sdf.AttributeSpec(spec, name, type_name, variability, custom)
+    attr.default = value
+    return attr
+
+
+def _block_if_authored(spec: Sdf.PrimSpec, attr: Usd.Attribute) -> None:
+    if not attr or not attr.HasAuthoredValue():
+        return
+    type_name = attr.GetTypeName()
+    _set(spec, attr.GetName(), type_name, Sdf.ValueBlock(), variability=attr.GetVariability(), custom=attr.IsCustom())
+
+
+def _export_layer(layer: Sdf.Layer, path: str) -> None:
+    """Export ``layer`` to ``path`` (format from the extension); raise on failure."""
+    try:
+        ok = layer.Export(path)
+    except Tf.ErrorException as e:
+        raise OutputError(f"{path}: export failed: {_one_line(str(e))}") from None
+    if not ok:
+        raise OutputError(f"{path}: export failed")
+
+
+def _export_atomically(layer: Sdf.Layer, output_abs: str, ext: str) -> None:
+    directory, name = os.path.split(output_abs)
+    stem = name[: -len(ext)] if name.lower().endswith(ext) else name
+    tmp = os.path.join(directory, f".{stem}.tmp-{os.getpid()}-{secrets.token_hex(4)}{ext}")
+    try:
+        _export_layer(layer, tmp)
+        try:
+            os.replace(tmp, output_abs)
+        except OSError as e:
+            raise OutputError(f"{output_abs}: cannot replace the output: {e.strerror or e}") from None
+    except BaseException:
+        with contextlib.suppress(OSError):
+            os.remove(tmp)
+        raise
+    # a layer of that name already open in this process would shadow the new file
+    open_layer = Sdf.Layer.Find(output_abs)
+    if open_layer is not None and not open_layer.dirty:
+        open_layer.Reload(True)
+
+
+# ------------------------------------------------------------- customLayerData
+def _to_vt_dictionary(data, where: str) -> dict:
+    if not isinstance(data, dict):
+        raise OutputError(f"{where}: expected a dict, got {type(data).__name__}")
+    out = {}
+    for key, value in data.items():
+        if not isinstance(key, str) or not key:
+            raise OutputError(f"{where}: keys must be non-empty strings, got {key!r}")
+        out[key] = _to_vt_value(value, f"{where}.{key}")
+    return out
+
+
+def _to_vt_value(value, where: str):
+    if isinstance(value, np.ndarray):
+        if value.ndim != 1:
+            raise OutputError(f"{where}: only 1-d arrays are supported, got shape {value.shape}")
+        value = value.tolist()
+    elif isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, dict):
+        return _to_vt_dictionary(value, where)
+    if isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, int):
+        if not -(2**63) <= value < 2**63:
+            raise OutputError(f"{where}: integer {value} does not fit in 64 bits")
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise OutputError(f"{where}: non-finite float {value}")
+        return value
+    if isinstance(value, (list, tuple)):
+        items = [v.item() if isinstance(v, np.generic) else v for v in value]
+        if all(isinstance(v, str) for v in items):
+            return Vt.StringArray(items)
+        if all(isinstance(v, bool) for v in items):
+            return Vt.BoolArray(items)
+        if all(isinstance(v, int) and not isinstance(v, bool) for v in items):
+            if all(-(2**31) <= v < 2**31 for v in items):
+                return Vt.IntArray(items)
+            if all(-(2**63) <= v < 2**63 for v in items):
+                return Vt.Int64Array(items)
+            raise OutputError(f"{where}: integer list does not fit in 64 bits")
+        if all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in items):
+            if not all(math.isfinite(v) for v in items):
+                raise OutputError(f"{where}: list holds non-finite floats")
+            return Vt.DoubleArray([float(v) for v in items])
+        raise OutputError(f"{where}: lists must hold only str, only bool, or only numbers")
+    raise OutputError(f"{where}: unsupported value type {type(value).__name__}; use str, int, float, bool, lists or dicts")
+
+
+def _from_vt_value(value):
+    if isinstance(value, dict):
+        return {k: _from_vt_value(v) for k, v in value.items()}
+    if hasattr(value, "__len__") and not isinstance(value, (str, bytes)):
+        return [_from_vt_value(v) for v in value]
+    return value
+
+
+def read_custom_layer_data(path) -> dict:
+    """The root layer's ``customLayerData`` of ``path`` as plain Python (lists, dicts)."""
+    layer = Sdf.Layer.FindOrOpen(os.fspath(path))
+    if layer is None:
+        raise OutputError(f"{path}: cannot open as a USD layer")
+    return _from_vt_value(dict(layer.customLayerData))
+
+
+# --------------------------------------------------------------------------- validation
+def validator_names() -> list[str]:
+    """Names of the ``pxr.UsdValidation`` validators ``validate_output`` runs."""
+    return sorted(v.GetMetadata().name for v in _validators())
+
+
+def _validators():
+    # GetOrLoadAllValidators returns only those whose plugin loads; a validator
+    # that needs a plugin this USD build lacks is therefore skipped.
+    return UsdValidation.ValidationRegistry().GetOrLoadAllValidators()
+
+
+def validate_output(path, *, baseline=None) -> list[str]:
+    """One-line problems of the stage at ``path``; ``[]`` means valid.
+
+    ``baseline``: optional path of the input stage; problems it already has
+    (same validator, error, sites and message) are left out.
+    """
+    problems = _problems(os.fspath(path))
+    if baseline is not None:
+        known = {key for key, _ in _problems(os.fspath(baseline))}
+        problems = [(key, msg) for key, msg in problems if key not in known]
+    return [msg for _, msg in problems]
+
+
+def _problems(path: str) -> list[tuple[tuple, str]]:
+    try:
+        stage = Usd.Stage.Open(path, load=Usd.Stage.LoadAll)
+    except Tf.ErrorException as e:
+        stage = None
+        reason = _one_line(str(e))
+    else:
+        reason = ""
+    if stage is None:
+        msg = f"{path}: cannot open as a USD stage" + (f": {reason}" if reason else "")
+        return [(("open",), msg)]
+    root_id = stage.GetRootLayer().identifier
+    found: list[tuple[tuple, str]] = []
+
+    context = UsdValidation.ValidationContext(_validators())
+    for error in context.Validate(stage):
+        if error.GetType() != UsdValidation.ValidationErrorType.Error:
+            continue
+        validator = error.GetValidator()
+        vname = validator.GetMetadata().name if validator else ""
+        sites = []
+        for site in error.GetSites():
+            if site.IsProperty():
+                sites.append(str(site.GetProperty().GetPath()))
+            elif site.IsPrim():
+                sites.append(str(site.GetPrim().GetPath()))
+        message = _one_line(error.GetErrorAsString())
+        key = ("validator", vname, error.GetName(), tuple(sorted(sites)), message.replace(f"root layer <{root_id}>", "root layer <root>"))
+        found.append((key, message))
+
+    for prim in Usd.PrimRange.Stage(stage, Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)):
+        if prim.IsA(UsdGeom.Mesh):
+            found.extend(_mesh_problems(UsdGeom.Mesh(prim)))
+    # one message per problem, order kept
+    unique = dict.fromkeys(found)
+    return list(unique)
+
+
+def _mesh_problems(mesh: UsdGeom.Mesh) -> list[tuple[tuple, str]]:
+    path = str(mesh.GetPath())
+    pts_attr, fvc_attr, fvi_attr = mesh.GetPointsAttr(), mesh.GetFaceVertexCountsAttr(), mesh.GetFaceVertexIndicesAttr()
+    topo_attrs = (pts_attr, fvc_attr, fvi_attr)
+    primvars = [pv for pv in UsdGeom.PrimvarsAPI(mesh).GetPrimvarsWithValues()
+                if pv.GetInterpolation() in _TOPOLOGY_INTERPOLATIONS]
+    times: set[float] = set()
+    for attr in (*topo_attrs, mesh.GetHoleIndicesAttr()):
+        times.update(attr.GetTimeSamples())
+    for pv in primvars:
+        times.update(pv.GetAttr().GetTimeSamples())
+        times.update(pv.GetIndicesAttr().GetTimeSamples())
+
+    out: list[tuple[tuple, str]] = []
+    for t in [Usd.TimeCode.Default()] + [Usd.TimeCode(s) for s in sorted(times)]:
+        at = "" if t.IsDefault() else f" at time {t.GetValue():g}"
+        topo = [_value_at(a, t) for a in topo_attrs]
+        if any(v is _SKIP for v in topo):
+            continue  # only time samples: checked at those times
+        points, counts, indices = topo
+        n_points, n_faces, n_fv = len(points), len(counts), len(indices)
+        ok, reason = UsdGeom.Mesh.ValidateTopology(Vt.IntArray(indices), Vt.IntArray(counts), n_points)
+        if not ok:
+            out.append((("topology", path, reason), f"{path}: invalid topology{at}: {reason}"))
+        holes = _value_at(mesh.GetHoleIndicesAttr(), t)
+        if holes is not _SKIP and len(holes) and (min(holes) < 0 or max(holes) >= n_faces):
+            out.append((("holes", path), f"{path}: holeIndices{at} out of range [0, {n_faces})"))
+        expected = {"vertex": n_points, "varying": n_points, "uniform": n_faces, "faceVarying": n_fv}
+        what = {"vertex": "point", "varying": "point", "uniform": "face", "faceVarying": "face-vertex"}
+        for pv in primvars:
+            interp = pv.GetInterpolation()
+            values = _value_at(pv.GetAttr(), t)
+            if values is _SKIP or values is None:
+                continue
+            size = max(pv.GetElementSize(), 1)
+            name = pv.GetAttr().GetName()
+            want = expected[interp] * size
+            if pv.IsIndexed():
+                idx = _value_at(pv.GetIndicesAttr(), t)
+                if idx is _SKIP:
+                    continue
+                count, label = len(idx), f"{name}:indices"
+                if len(idx) and (min(idx) < 0 or max(idx) >= len(values)):
+                    out.append((("primvar-index", path, name),
+                                f"{path}: {name}:indices{at} out of range [0, {len(values)})"))
+            else:
+                count, label = _length(values), name
+            if count != want:
+                out.append((("primvar", path, name, interp),
+                            f"{path}: {label} ({interp}) has {count} elements{at}, "
+                            f"expected {want} (one per {what[interp]}"
+                            f"{f' times elementSize {size}' if size != 1 else ''})"))
+    # face subsets: indices must name existing faces
+    n_faces_default = len(_resolved_array(fvc_attr))
+    for subset in UsdGeom.Subset.GetAllGeomSubsets(mesh):
+        if subset.GetElementTypeAttr().Get() != UsdGeom.Tokens.face:
+            continue
+        idx = _resolved_array(subset.GetIndicesAttr())
+        if len(idx) and (min(idx) < 0 or max(idx) >= n_faces_default):
+            spath = str(subset.GetPath())
+            out.append((("subset", spath), f"{spath}: GeomSubset indices out of range [0, {n_faces_default}) faces"))
+    return out
+
+
+_SKIP = object()
+
+
+def _value_at(attr: Usd.Attribute, t: Usd.TimeCode):
+    """The attribute's value at ``t``; ``[]`` when it has none; ``_SKIP`` at the
+    default time for an attribute that only has time samples."""
+    if not attr:
+        return []
+    value = attr.Get(t)
+    if value is None:
+        if t.IsDefault() and attr.GetNumTimeSamples():
+            return _SKIP
+        return []
+    return value
+
+
+def _length(value) -> int:
+    try:
+        return len(value)
+    except TypeError:
+        return 1
+
+
+def _one_line(text: str) -> str:
+    return " ".join(str(text).split())
