@@ -167,3 +167,69 @@ def _expect(a: np.ndarray, shape: tuple, dtype, name: str) -> None:
         raise SceneError(f"Scene.{name}: expected shape {shape} dtype {np.dtype(dtype)}, got {got}")
     if a.ndim and not a.flags.c_contiguous:
         raise SceneError(f"Scene.{name}: expected a C-contiguous array")
+
+
+def scene_from_polygons(
+    points,
+    faces,
+    *,
+    reflectance=DEFAULT_REFLECTANCE,
+    emission=(0.0, 0.0, 0.0),
+    double_sided=False,
+    prim_path: str = "/Mesh",
+) -> Scene:
+    """A one-mesh Scene from convex polygons given directly in world metres.
+
+    points : (P, 3) metres; faces : list of vertex-index lists (convex, front by the
+    right-hand rule); reflectance / emission : one RGB triple or one per face
+    (emission is radiance L_e, W sr^-1 m^-2).  Used by tests and Python callers
+    that do not start from a USD file.
+    """
+    pts = np.ascontiguousarray(points, dtype=np.float64).reshape(-1, 3)
+    F = len(faces)
+    counts = np.array([len(f) for f in faces], np.int64)
+    offsets = np.zeros(F + 1, np.int32)
+    offsets[1:] = np.cumsum(counts)
+    fv = np.ascontiguousarray(np.concatenate([np.asarray(f, np.int32) for f in faces]) if F else np.zeros(0, np.int32))
+    tris, tface = [], []
+    for i, f in enumerate(faces):
+        for k in range(1, len(f) - 1):
+            tris.append((f[0], f[k], f[k + 1]))
+            tface.append(i)
+    rho = np.ascontiguousarray(np.broadcast_to(np.asarray(reflectance, np.float64), (F, 3)))
+    emi = np.ascontiguousarray(np.broadcast_to(np.asarray(emission, np.float64), (F, 3)))
+    ds = np.ascontiguousarray(np.broadcast_to(np.asarray(double_sided, np.bool_), (F,)))
+    mesh = MeshInfo(
+        prim_path=prim_path,
+        instance_roots=(),
+        point_start=0,
+        point_stop=pts.shape[0],
+        face_start=0,
+        face_stop=F,
+        world_from_local=np.eye(4),
+        double_sided=bool(ds.all()) if F else False,
+        flip_winding=False,
+        subdivision_scheme="none",
+    )
+    scene = Scene(
+        meters_per_unit=1.0,
+        up_axis="Z",
+        time_code=None,
+        root_layer="",
+        points=pts,
+        local_points=pts.copy(),
+        face_offsets=offsets,
+        face_vertices=fv,
+        face_kind=np.zeros(F, np.int8),
+        face_mesh=np.zeros(F, np.int32),
+        face_light=np.full(F, -1, np.int32),
+        face_source_index=np.arange(F, dtype=np.int32),
+        face_reflectance=rho.copy(),
+        face_emission=emi.copy(),
+        face_double_sided=ds.copy(),
+        triangles=np.array(tris, np.int32).reshape(-1, 3),
+        triangle_face=np.array(tface, np.int32),
+        meshes=[mesh],
+    )
+    scene.validate()
+    return scene

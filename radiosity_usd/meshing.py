@@ -1,0 +1,633 @@
+"""Receiver meshing: conforming longest-edge bisection, vertex splitting, subsource trees.
+
+Every scene triangle is refined by longest-edge bisection (Rivara) until no
+edge is longer than the face's maximum edge length.  A round marks the longest
+edge of every triangle that is too long, closes the marking (a triangle with
+any marked edge also marks its longest edge), then splits each marked triangle
+at the midpoint of its longest edge and, in the same round, its two halves at
+their marked edges.  Because an edge is split exactly when it is marked, on
+both of its sides, the result has no T-junctions ("shared edges split
+identically on both sides"), and every new point is the exact midpoint of two
+existing points, so it lies on the original surface.  Bisection of the longest
+edge never lets the smallest angle fall below half the smallest input angle.
+
+Each split is recorded as a binary tree (a node per triangle ever made); the
+leaves are the *elements*.  Nodes are numbered in depth-first pre-order, face
+by face, so the subtree of a node and its leaves are contiguous ranges: the
+solver shoots subtrees ("subsources", thesis §3.4) and sums element values over
+leaf ranges.
+
+Radiosity is stored at *vertices*: a refined point shared by elements of the
+same side of faces that meet smoothly (same material, dihedral angle below the
+crease angle) is one vertex; across creases, material boundaries and between
+the two sides of a double-sided face it is split, so each vertex has one
+normal, one reflectance and one value.  The split copies sit at the same
+position, so the output stays crack-free.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+
+from .errors import SolverError
+from .scene import FACE_KIND_SURFACE, Scene
+
+#: luminance weights of linear Rec.709, used to rank and stop on scalar power
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+@dataclass
+class ReceiverMesh:
+    """The refined scene: points, split vertices, elements and the subsource tree.
+
+    Lengths are metres (world), areas m^2, emission is radiosity E = pi L_e (W m^-2).
+    """
+
+    # refined points, shared topology (before vertex splitting)
+    ref_points: np.ndarray  # (Q, 3) world metres
+    ref_local: np.ndarray  # (Q, 3) local stage units of the owning prim
+    ref_parents: np.ndarray  # (Q, 2) int32, the two points a midpoint came from; -1 for scene points
+    # vertices
+    vertex_point: np.ndarray  # (V,) int32 refined point
+    vertex_sample: np.ndarray  # (V, 3) where the vertex's radiosity is evaluated (see sample_positions)
+    vertex_normal: np.ndarray  # (V, 3) unit
+    vertex_reflectance: np.ndarray  # (V, 3)
+    vertex_emission: np.ndarray  # (V, 3) W m^-2
+    vertex_receiver: np.ndarray  # (V,) bool
+    vertex_face: np.ndarray  # (V,) int32 a face the vertex lies on
+    vertex_side: np.ndarray  # (V,) int8, 0 front, 1 back of a double-sided face
+    # elements (tree leaves, in pre-order)
+    element_vertices: np.ndarray  # (E, 3) int32 vertices, wound as the face (back: reversed)
+    element_face: np.ndarray  # (E,) int32
+    element_side: np.ndarray  # (E,) int8
+    element_area: np.ndarray  # (E,) m^2
+    element_emission: np.ndarray  # (E, 3) W m^-2
+    # subsource tree
+    node_points: np.ndarray  # (N, 3, 3) world metres
+    node_normal: np.ndarray  # (N, 3) unit, the emitting side
+    node_centroid: np.ndarray  # (N, 3)
+    node_area: np.ndarray  # (N,)
+    node_edge: np.ndarray  # (N,) longest edge
+    node_child_start: np.ndarray  # (N,) int32 into node_children
+    node_child_count: np.ndarray  # (N,) int32
+    node_children: np.ndarray  # (C,) int32
+    node_leaf_start: np.ndarray  # (N,) int32
+    node_leaf_stop: np.ndarray  # (N,) int32
+    # patches: one per face side, the unit progressive refinement shoots
+    patch_face: np.ndarray  # (S,) int32
+    patch_side: np.ndarray  # (S,) int8
+    patch_node_start: np.ndarray  # (S,) int32 (roots of the patch are the nodes at depth 0 in the range)
+    patch_node_stop: np.ndarray
+    patch_leaf_start: np.ndarray
+    patch_leaf_stop: np.ndarray
+    patch_roots: list  # per patch, int32 array of root nodes
+
+    @property
+    def n_vertices(self) -> int:
+        return int(self.vertex_point.shape[0])
+
+    @property
+    def n_elements(self) -> int:
+        return int(self.element_vertices.shape[0])
+
+    @property
+    def element_patch(self) -> np.ndarray:
+        out = np.empty(self.n_elements, np.int32)
+        for p in range(self.patch_face.shape[0]):
+            out[self.patch_leaf_start[p] : self.patch_leaf_stop[p]] = p
+        return out
+
+
+def default_max_edge(scene: Scene) -> float:
+    """Default maximum element edge (metres): 1/32 of the scene's bounding-box diagonal."""
+    d = scene.scene_diagonal()
+    return d / 32.0 if d > 0 else 1.0
+
+
+def face_max_edges(
+    scene: Scene, max_edge: float, *, max_subsource_power: float = 0.05
+) -> np.ndarray:
+    """Per-face maximum edge: ``max_edge``, smaller on emitters so that one element
+    emits at most ``max_subsource_power`` of the total emitted power (thesis §3.4 iii)."""
+    F = scene.n_faces
+    h = np.full(F, float(max_edge))
+    if F == 0:
+        return h
+    area = face_areas(scene)
+    e_lum = math.pi * (scene.face_emission @ LUMINANCE)
+    sides = np.where(scene.face_double_sided, 2.0, 1.0)
+    power = e_lum * area * sides
+    total = power.sum()
+    if total > 0 and max_subsource_power > 0:
+        emit = e_lum > 0
+        a_max = max_subsource_power * total / e_lum[emit]
+        # an element with longest edge h has area <= sqrt(3)/4 h^2
+        h[emit] = np.minimum(h[emit], np.maximum(np.sqrt(4.0 * a_max / math.sqrt(3.0)), MIN_EMITTER_EDGE * max_edge))
+    return h
+
+
+#: emitters are refined at most to this fraction of the maximum edge
+MIN_EMITTER_EDGE = 1.0 / 16.0
+
+#: refuse to mesh more elements than this (about 1 GB of solver state)
+MAX_ELEMENTS = 20_000_000
+
+
+def estimate_elements(scene: Scene, h_face: np.ndarray) -> int:
+    """Upper-bound estimate of the element count: area / (area of a triangle with edge h / 2)."""
+    area = face_areas(scene)
+    sides = np.where(scene.face_double_sided, 2.0, 1.0)
+    return int(np.sum(sides * (area / (math.sqrt(3.0) / 4.0 * (h_face / 2.0) ** 2) + 2.0 * np.diff(scene.face_offsets))))
+
+
+def face_areas(scene: Scene) -> np.ndarray:
+    t = scene.triangles
+    p = scene.points
+    a = 0.5 * np.linalg.norm(np.cross(p[t[:, 1]] - p[t[:, 0]], p[t[:, 2]] - p[t[:, 0]]), axis=1)
+    return np.bincount(scene.triangle_face, weights=a, minlength=scene.n_faces)
+
+
+def face_normals(scene: Scene) -> np.ndarray:
+    """Unit Newell normal of every face (front side); zero for degenerate faces."""
+    F = scene.n_faces
+    if F == 0:
+        return np.zeros((0, 3))
+    off = scene.face_offsets
+    K = int(off[-1])
+    nxt = np.arange(1, K + 1)
+    nxt[off[1:] - 1] = off[:-1]
+    p = scene.points[scene.face_vertices]
+    q = scene.points[scene.face_vertices[nxt]]
+    terms = np.stack(
+        [
+            (p[:, 1] - q[:, 1]) * (p[:, 2] + q[:, 2]),
+            (p[:, 2] - q[:, 2]) * (p[:, 0] + q[:, 0]),
+            (p[:, 0] - q[:, 0]) * (p[:, 1] + q[:, 1]),
+        ],
+        axis=1,
+    )
+    n = np.add.reduceat(terms, off[:-1], axis=0)
+    ln = np.linalg.norm(n, axis=1)
+    return np.where(ln[:, None] > 0, n / np.where(ln > 0, ln, 1.0)[:, None], 0.0)
+
+
+def _refine(points, local, tris, tri_face, h_face):
+    """Conforming longest-edge bisection.  Returns refined points and the node tree."""
+    pts = points.copy()
+    loc = local.copy()
+    parents = np.full((points.shape[0], 2), -1, np.int32)
+    node_tri = [tris.astype(np.int64)]
+    node_parent = [np.full(tris.shape[0], -1, np.int64)]
+    node_face = [tri_face.astype(np.int64)]
+    n_nodes = tris.shape[0]
+    cur = tris.astype(np.int64)
+    cur_node = np.arange(tris.shape[0], dtype=np.int64)
+    cur_face = tri_face.astype(np.int64)
+    rows = np.arange(0)
+    for _round in range(64):
+        if cur.shape[0] == 0:
+            break
+        rows = np.arange(cur.shape[0])
+        a, b, c = cur[:, 0], cur[:, 1], cur[:, 2]
+        L = np.stack(
+            [
+                np.linalg.norm(pts[b] - pts[a], axis=1),
+                np.linalg.norm(pts[c] - pts[b], axis=1),
+                np.linalg.norm(pts[a] - pts[c], axis=1),
+            ],
+            axis=1,
+        )
+        lmax = np.argmax(L, axis=1)
+        need = L[rows, lmax] > h_face[cur_face]
+        if not need.any():
+            break
+        ea = np.stack([a, b, c], axis=1)
+        eb = np.stack([b, c, a], axis=1)
+        keys = (np.minimum(ea, eb) << 32) | np.maximum(ea, eb)
+        longest = keys[rows, lmax]
+        marked = np.unique(longest[need])
+        # closure: a triangle with a marked edge must split its longest edge too
+        while True:
+            has = np.isin(keys, marked).any(axis=1)
+            extra = longest[has]
+            extra = extra[~np.isin(extra, marked)]
+            if extra.size == 0:
+                break
+            marked = np.union1d(marked, extra)
+        # one midpoint per marked edge
+        ma = (marked >> 32).astype(np.int64)
+        mb = (marked & 0xFFFFFFFF).astype(np.int64)
+        base = pts.shape[0]
+        pts = np.concatenate([pts, 0.5 * (pts[ma] + pts[mb])])
+        loc = np.concatenate([loc, 0.5 * (loc[ma] + loc[mb])])
+        parents = np.concatenate([parents, np.stack([ma, mb], axis=1).astype(np.int32)])
+        pos = np.searchsorted(marked, keys)
+        posc = np.minimum(pos, marked.size - 1)
+        found = marked[posc] == keys
+        mid = np.where(found, base + posc, -1)
+        split = found.any(axis=1)
+
+        # rotate each split triangle so that its longest edge is (va, vb)
+        s = np.nonzero(split)[0]
+        r = lmax[s]
+        va = cur[s, r]
+        vb = cur[s, (r + 1) % 3]
+        vc = cur[s, (r + 2) % 3]
+        m = mid[s, r]
+        m2 = mid[s, (r + 1) % 3]  # on (vb, vc), belongs to the second half
+        m3 = mid[s, (r + 2) % 3]  # on (vc, va), belongs to the first half
+        parent_nodes = cur_node[s]
+        faces_s = cur_face[s]
+        ns = s.size
+        # first bisection: halves T1 = (va, m, vc), T2 = (m, vb, vc), both new nodes
+        t1_id = n_nodes + np.arange(ns)
+        t2_id = n_nodes + ns + np.arange(ns)
+        n_nodes += 2 * ns
+        new_tri = [np.stack([va, m, vc], 1), np.stack([m, vb, vc], 1)]
+        new_parent = [parent_nodes, parent_nodes]
+        new_face = [faces_s, faces_s]
+        leaves_tri = []
+        leaves_node = []
+        leaves_face = []
+        # halves that split again at their other marked edge
+        k1 = m3 >= 0
+        k2 = m2 >= 0
+        for keep, tid, tri_a, tri_b in (
+            (k1, t1_id, np.stack([va, m, m3], 1), np.stack([m3, m, vc], 1)),
+            (k2, t2_id, np.stack([m, vb, m2], 1), np.stack([m, m2, vc], 1)),
+        ):
+            nk = int(keep.sum())
+            ida = n_nodes + np.arange(nk)
+            idb = n_nodes + nk + np.arange(nk)
+            n_nodes += 2 * nk
+            new_tri += [tri_a[keep], tri_b[keep]]
+            new_parent += [tid[keep], tid[keep]]
+            new_face += [faces_s[keep], faces_s[keep]]
+            leaves_tri += [tri_a[keep], tri_b[keep]]
+            leaves_node += [ida, idb]
+            leaves_face += [faces_s[keep], faces_s[keep]]
+        # halves that stay whole this round are leaves
+        leaves_tri += [np.stack([va, m, vc], 1)[~k1], np.stack([m, vb, vc], 1)[~k2]]
+        leaves_node += [t1_id[~k1], t2_id[~k2]]
+        leaves_face += [faces_s[~k1], faces_s[~k2]]
+        # node arrays must follow id order: T1 block, T2 block, then (T1a, T1b), (T2a, T2b)
+        node_tri += new_tri
+        node_parent += new_parent
+        node_face += new_face
+        keep_rows = ~split
+        cur = np.concatenate([cur[keep_rows]] + leaves_tri)
+        cur_node = np.concatenate([cur_node[keep_rows]] + leaves_node)
+        cur_face = np.concatenate([cur_face[keep_rows]] + leaves_face)
+    else:  # pragma: no cover - 64 rounds halve edges 2^32 times
+        raise RuntimeError("mesh refinement did not terminate")
+    return (
+        pts,
+        loc,
+        parents,
+        np.concatenate(node_tri),
+        np.concatenate(node_parent),
+        np.concatenate(node_face),
+    )
+
+
+def _preorder(node_parent: np.ndarray, node_face: np.ndarray):
+    """Depth-first pre-order of the forest, roots sorted by face (stable)."""
+    N = node_parent.shape[0]
+    is_child = node_parent >= 0
+    child_ids = np.nonzero(is_child)[0]
+    order = np.argsort(node_parent[child_ids], kind="stable")
+    child_sorted = child_ids[order]
+    counts = np.bincount(node_parent[child_ids], minlength=N)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    roots = np.nonzero(~is_child)[0]
+    roots = roots[np.argsort(node_face[roots], kind="stable")]
+    pre = np.empty(N, np.int64)
+    k = 0
+    stack = list(roots[::-1])
+    cs = starts.tolist()
+    cc = counts.tolist()
+    ch = child_sorted.tolist()
+    while stack:
+        n = stack.pop()
+        pre[k] = n
+        k += 1
+        c0, c1 = cs[n], cs[n] + cc[n]
+        for j in range(c1 - 1, c0 - 1, -1):
+            stack.append(ch[j])
+    return pre, counts, starts, child_sorted
+
+
+def build_receiver_mesh(
+    scene: Scene,
+    max_edge: float | None = None,
+    *,
+    crease_angle_deg: float = 20.0,
+    max_subsource_power: float = 0.05,
+) -> ReceiverMesh:
+    """Mesh every face of the scene (receivers and emitters) for the solver."""
+    if max_edge is None:
+        max_edge = default_max_edge(scene)
+    if not (max_edge > 0 and math.isfinite(max_edge)):
+        raise ValueError(f"max_edge must be a positive length in metres, got {max_edge}")
+    F = scene.n_faces
+    h_face = face_max_edges(scene, max_edge, max_subsource_power=max_subsource_power)
+    est = estimate_elements(scene, h_face)
+    if est > MAX_ELEMENTS:
+        raise SolverError(
+            f"meshing to a maximum edge of {max_edge:.4g} m would make about {est:,} elements "
+            f"(limit {MAX_ELEMENTS:,}); raise --max-edge"
+        )
+    pts, loc, parents, node_tri, node_parent, node_face = _refine(
+        scene.points, scene.local_points, scene.triangles, scene.triangle_face, h_face
+    )
+    pre, counts, starts, child_sorted = _preorder(node_parent, node_face)
+    N = pre.shape[0]
+    new_id = np.empty(N, np.int64)
+    new_id[pre] = np.arange(N)
+    tri = node_tri[pre]
+    face = node_face[pre]
+    child_count = counts[pre]
+    # children, in pre-order numbering, grouped by parent in pre-order
+    child_lists = [new_id[child_sorted[starts[o] : starts[o] + counts[o]]] for o in pre]
+    child_start = np.zeros(N, np.int64)
+    if N:
+        child_start[1:] = np.cumsum(child_count)[:-1]
+    children = np.concatenate(child_lists) if N else np.zeros(0, np.int64)
+    is_leaf = child_count == 0
+    leaf_rank = np.cumsum(is_leaf) - is_leaf  # leaves before each node in pre-order
+    # subtree sizes in pre-order: process in reverse
+    size = np.ones(N, np.int64)
+    parent_new = np.where(node_parent[pre] >= 0, new_id[np.maximum(node_parent[pre], 0)], -1)
+    sz = size.tolist()
+    pn = parent_new.tolist()
+    for n in range(N - 1, -1, -1):
+        p = pn[n]
+        if p >= 0:
+            sz[p] += sz[n]
+    size = np.array(sz, np.int64) if N else size
+    leaf_cum = np.concatenate([[0], np.cumsum(is_leaf)])
+    leaf_start = leaf_rank
+    leaf_stop = leaf_cum[np.arange(N) + size]
+
+    # patches: per face, the front side; then back sides of double-sided faces
+    face_first = np.full(F, -1, np.int64)
+    face_last = np.full(F, -1, np.int64)
+    if N:
+        order_faces = face  # non-decreasing by construction
+        ff = np.searchsorted(order_faces, np.arange(F), side="left")
+        fl = np.searchsorted(order_faces, np.arange(F), side="right")
+        face_first, face_last = ff, fl
+
+    node_parts = [(tri, face, child_start, child_count, leaf_start, leaf_stop, np.zeros(N, np.int8), size)]
+    patch_face, patch_side, p_ns, p_ne, p_ls, p_le = [], [], [], [], [], []
+    n_leaves = int(is_leaf.sum())
+    for f in range(F):
+        if face_first[f] < face_last[f]:
+            patch_face.append(f)
+            patch_side.append(0)
+            p_ns.append(face_first[f])
+            p_ne.append(face_last[f])
+            p_ls.append(leaf_start[face_first[f]])
+            p_le.append(leaf_start[face_last[f]] if face_last[f] < N else n_leaves)
+    # back sides: copy the face's node range with reversed winding
+    n_tot = N
+    c_tot = children.shape[0]
+    l_tot = n_leaves
+    extra_children = []
+    for f in np.nonzero(scene.face_double_sided)[0]:
+        a0, a1 = face_first[f], face_last[f]
+        if a0 >= a1:
+            continue
+        shift_n = n_tot - a0
+        cs = child_start[a0:a1]
+        c0 = cs.min() if a1 > a0 else 0
+        c1 = (child_start[a0:a1] + child_count[a0:a1]).max()
+        l0 = leaf_start[a0]
+        l1 = leaf_start[a1] if a1 < N else n_leaves
+        shift_l = l_tot - l0
+        node_parts.append(
+            (
+                tri[a0:a1][:, ::-1].copy(),
+                face[a0:a1],
+                cs - c0 + c_tot,
+                child_count[a0:a1],
+                leaf_start[a0:a1] + shift_l,
+                leaf_stop[a0:a1] + shift_l,
+                np.ones(a1 - a0, np.int8),
+                size[a0:a1],
+            )
+        )
+        extra_children.append(children[c0:c1] + shift_n)
+        patch_face.append(int(f))
+        patch_side.append(1)
+        p_ns.append(n_tot)
+        p_ne.append(n_tot + (a1 - a0))
+        p_ls.append(l_tot)
+        p_le.append(l_tot + (l1 - l0))
+        n_tot += a1 - a0
+        c_tot += c1 - c0
+        l_tot += l1 - l0
+    tri = np.concatenate([p[0] for p in node_parts])
+    face = np.concatenate([p[1] for p in node_parts])
+    child_start = np.concatenate([p[2] for p in node_parts])
+    child_count = np.concatenate([p[3] for p in node_parts])
+    leaf_start = np.concatenate([p[4] for p in node_parts])
+    leaf_stop = np.concatenate([p[5] for p in node_parts])
+    node_side = np.concatenate([p[6] for p in node_parts])
+    subtree = np.concatenate([p[7] for p in node_parts])
+    children = np.concatenate([children] + extra_children) if extra_children else children
+
+    node_points = pts[tri]  # (N, 3, 3)
+    cr = np.cross(node_points[:, 1] - node_points[:, 0], node_points[:, 2] - node_points[:, 0])
+    cn = np.linalg.norm(cr, axis=1)
+    node_area = 0.5 * cn
+    fn = face_normals(scene)
+    node_fallback = np.where(node_side[:, None] == 1, -fn[face], fn[face])
+    node_normal = np.where(cn[:, None] > 0, cr / np.where(cn > 0, cn, 1.0)[:, None], node_fallback)
+    node_centroid = node_points.mean(axis=1)
+    node_edge = np.max(
+        np.stack(
+            [
+                np.linalg.norm(node_points[:, 1] - node_points[:, 0], axis=1),
+                np.linalg.norm(node_points[:, 2] - node_points[:, 1], axis=1),
+                np.linalg.norm(node_points[:, 0] - node_points[:, 2], axis=1),
+            ],
+            axis=1,
+        ),
+        axis=1,
+    )
+
+    leaf_nodes = np.nonzero(child_count == 0)[0]  # already in leaf order (pre-order, then copies)
+    elem_tri = tri[leaf_nodes]
+    elem_face = face[leaf_nodes]
+    elem_side = node_side[leaf_nodes]
+    elem_area = node_area[leaf_nodes]
+    E = elem_tri.shape[0]
+
+    # ------------------------------------------------------------- vertex splitting
+    vid = _split_vertices(scene, elem_tri, elem_face, elem_side, fn, crease_angle_deg)
+    V = int(vid.max()) + 1 if E else 0
+    element_vertices = vid.reshape(E, 3).astype(np.int32)
+    corner_point = elem_tri.reshape(-1)
+    vertex_point = np.zeros(V, np.int64)
+    vertex_point[vid] = corner_point
+    corner_face = np.repeat(elem_face, 3)
+    corner_side = np.repeat(elem_side, 3)
+    vertex_face = np.zeros(V, np.int64)
+    vertex_face[vid] = corner_face
+    vertex_side = np.zeros(V, np.int8)
+    vertex_side[vid] = corner_side
+    sign = np.where(corner_side == 1, -1.0, 1.0)
+    w = np.repeat(elem_area, 3) + 1e-300
+    nsum = np.zeros((V, 3))
+    np.add.at(nsum, vid, fn[corner_face] * (sign * w)[:, None])
+    nlen = np.linalg.norm(nsum, axis=1)
+    fallback = fn[vertex_face] * np.where(vertex_side == 1, -1.0, 1.0)[:, None]
+    vertex_normal = np.where(nlen[:, None] > 0, nsum / np.where(nlen > 0, nlen, 1.0)[:, None], fallback)
+    emission_face = math.pi * scene.face_emission
+    vertex_pos = pts[vertex_point]
+    vertex_sample = sample_positions(vertex_pos, element_vertices, pts[elem_tri].mean(axis=1))
+    return ReceiverMesh(
+        ref_points=pts,
+        ref_local=loc,
+        ref_parents=parents,
+        vertex_point=vertex_point.astype(np.int32),
+        vertex_sample=vertex_sample,
+        vertex_normal=np.ascontiguousarray(vertex_normal),
+        vertex_reflectance=np.ascontiguousarray(scene.face_reflectance[vertex_face]),
+        vertex_emission=np.ascontiguousarray(emission_face[vertex_face]),
+        vertex_receiver=scene.face_kind[vertex_face] == FACE_KIND_SURFACE,
+        vertex_face=vertex_face.astype(np.int32),
+        vertex_side=vertex_side,
+        element_vertices=element_vertices,
+        element_face=elem_face.astype(np.int32),
+        element_side=elem_side,
+        element_area=elem_area,
+        element_emission=np.ascontiguousarray(emission_face[elem_face]),
+        node_points=np.ascontiguousarray(node_points),
+        node_normal=np.ascontiguousarray(node_normal),
+        node_centroid=np.ascontiguousarray(node_centroid),
+        node_area=node_area,
+        node_edge=node_edge,
+        node_child_start=child_start.astype(np.int32),
+        node_child_count=child_count.astype(np.int32),
+        node_children=children.astype(np.int32),
+        node_leaf_start=leaf_start.astype(np.int32),
+        node_leaf_stop=leaf_stop.astype(np.int32),
+        patch_face=np.array(patch_face, np.int32),
+        patch_side=np.array(patch_side, np.int8),
+        patch_node_start=np.array(p_ns, np.int32),
+        patch_node_stop=np.array(p_ne, np.int32),
+        patch_leaf_start=np.array(p_ls, np.int32),
+        patch_leaf_stop=np.array(p_le, np.int32),
+        patch_roots=[_roots_in_range(int(s), int(e), subtree) for s, e in zip(p_ns, p_ne)],
+    )
+
+
+#: how far (relative to the shortest incident element edge) a boundary vertex's
+#: sample point is moved into its elements
+SAMPLE_NUDGE = 1e-4
+
+
+def sample_positions(vertex_pos: np.ndarray, element_vertices: np.ndarray, element_centroid: np.ndarray) -> np.ndarray:
+    """Points at which vertex radiosity is evaluated.
+
+    Radiosity on a face is continuous up to its boundary, but at a point exactly
+    on the boundary the form factor jumps: a wall meeting the floor is seen
+    edge-on (F = 0) from the floor's edge vertices, although from any point just
+    inside the floor it fills a quarter of the hemisphere.  The value the
+    interpolation needs is the limit from inside, so a vertex whose incident
+    elements lie to one side of it (boundary, corner) is sampled a tiny distance
+    into them: ``SAMPLE_NUDGE`` times its shortest incident edge, along the mean
+    direction to their centroids.  Interior vertices, whose element centroids
+    surround them, stay where they are.  Rays then end inside the face, not on
+    an edge shared with a neighbouring surface.
+    """
+    V = vertex_pos.shape[0]
+    if V == 0:
+        return vertex_pos.copy()
+    corner_v = element_vertices.reshape(-1)
+    corner_c = np.repeat(element_centroid, 3, axis=0)
+    off = corner_c - vertex_pos[corner_v]
+    dist = np.linalg.norm(off, axis=1)
+    s = np.zeros((V, 3))
+    np.add.at(s, corner_v, off)
+    cnt = np.bincount(corner_v, minlength=V).astype(float)
+    mean_d = np.bincount(corner_v, weights=dist, minlength=V)
+    min_d = np.full(V, np.inf)
+    np.minimum.at(min_d, corner_v, dist)
+    mean_d = mean_d / np.maximum(cnt, 1)
+    sl = np.linalg.norm(s, axis=1) / np.maximum(cnt, 1)
+    boundary = (sl > 0.05 * mean_d) & np.isfinite(min_d)
+    out = vertex_pos.copy()
+    b = np.nonzero(boundary)[0]
+    # the shortest incident edge is at least 1.5x the shortest centroid distance
+    step = SAMPLE_NUDGE * 1.5 * min_d[b]
+    out[b] += s[b] / np.linalg.norm(s[b], axis=1)[:, None] * step[:, None]
+    return out
+
+
+def _roots_in_range(s: int, e: int, subtree: np.ndarray) -> np.ndarray:
+    """Roots of the pre-ordered forest in [s, e): each root's subtree follows it."""
+    roots = []
+    n = s
+    while n < e:
+        roots.append(n)
+        n += int(subtree[n])
+    return np.array(roots, np.int32)
+
+
+def _split_vertices(scene, elem_tri, elem_face, elem_side, fn, crease_angle_deg):
+    """Vertex id of each element corner: corners at the same refined point, on
+    elements that share an edge, the same side, and faces that meet smoothly,
+    are one vertex."""
+    E = elem_tri.shape[0]
+    if E == 0:
+        return np.zeros(0, np.int64)
+    a, b, c = elem_tri[:, 0], elem_tri[:, 1], elem_tri[:, 2]
+    ea = np.concatenate([a, b, c])
+    eb = np.concatenate([b, c, a])
+    ca = np.concatenate([np.arange(E) * 3, np.arange(E) * 3 + 1, np.arange(E) * 3 + 2])  # corner of ea
+    cb = np.concatenate([np.arange(E) * 3 + 1, np.arange(E) * 3 + 2, np.arange(E) * 3])  # corner of eb
+    el = np.concatenate([np.arange(E)] * 3)
+    lo = np.minimum(ea, eb)
+    hi = np.maximum(ea, eb)
+    c_lo = np.where(ea <= eb, ca, cb)
+    c_hi = np.where(ea <= eb, cb, ca)
+    side = elem_side[el].astype(np.int64)
+    order = np.lexsort((el, hi, lo, side))
+    lo, hi, c_lo, c_hi, el, side = lo[order], hi[order], c_lo[order], c_hi[order], el[order], side[order]
+    same = (lo[1:] == lo[:-1]) & (hi[1:] == hi[:-1]) & (side[1:] == side[:-1])
+    i = np.nonzero(same)[0]
+    j = i + 1
+    f1 = elem_face[el[i]]
+    f2 = elem_face[el[j]]
+    cos_crease = math.cos(math.radians(crease_angle_deg))
+    smooth = (
+        (f1 == f2)
+        | (
+            (scene.face_mesh[f1] == scene.face_mesh[f2])
+            & (scene.face_kind[f1] == scene.face_kind[f2])
+            & np.all(scene.face_reflectance[f1] == scene.face_reflectance[f2], axis=1)
+            & np.all(scene.face_emission[f1] == scene.face_emission[f2], axis=1)
+            & (scene.face_double_sided[f1] == scene.face_double_sided[f2])
+            & (np.einsum("ij,ij->i", fn[f1], fn[f2]) >= cos_crease)
+        )
+    )
+    i, j = i[smooth], j[smooth]
+    rows = np.concatenate([c_lo[i], c_hi[i]])
+    cols = np.concatenate([c_lo[j], c_hi[j]])
+    n = 3 * E
+    g = coo_matrix((np.ones(rows.size, np.int8), (rows, cols)), shape=(n, n))
+    _, labels = connected_components(g, directed=False)
+    # number vertices in order of their first corner, for determinism and locality
+    _, first = np.unique(labels, return_index=True)
+    order_labels = np.argsort(first)
+    remap = np.empty(first.size, np.int64)
+    remap[order_labels] = np.arange(first.size)
+    return remap[labels]
