@@ -37,6 +37,9 @@ from scipy.sparse.csgraph import connected_components
 from .errors import SolverError
 from .scene import FACE_KIND_SURFACE, Scene
 
+#: relative tolerance of length comparisons in the refinement (rounding-level)
+LENGTH_TOL = 1e-9
+
 #: luminance weights of linear Rec.709, used to rank and stop on scalar power
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
@@ -202,8 +205,12 @@ def _refine(points, local, tris, tri_face, h_face):
             ],
             axis=1,
         )
-        lmax = np.argmax(L, axis=1)
-        need = L[rows, lmax] > h_face[cur_face]
+        # longest edge, ties (within LENGTH_TOL) broken by the local edge order, so that
+        # a rigid motion or change of units, which only perturbs lengths by rounding,
+        # picks the same edges
+        top = L.max(axis=1)
+        lmax = np.argmax(L >= (top * (1.0 - LENGTH_TOL))[:, None], axis=1)
+        need = top > h_face[cur_face] * (1.0 + LENGTH_TOL)
         if not need.any():
             break
         ea = np.stack([a, b, c], axis=1)
