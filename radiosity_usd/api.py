@@ -1,0 +1,161 @@
+"""The public entry point: ``bake(input, output)``.  The CLI and pipelines call this."""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import time
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from . import __version__
+from .errors import SceneError
+from .scene import Scene
+from .solver import Settings, Solution, solve
+
+
+@dataclass
+class BakeResult:
+    scene: Scene
+    solution: Solution
+    output_path: str
+    stats: dict
+
+
+def mesh_bakes(scene: Scene, solution: Solution) -> list:
+    """Per baked mesh: its refined points (local, stage units), triangles in the
+    authored orientation, and vertex radiance."""
+    from .io.usd_writer import MeshBake
+
+    mesh = solution.mesh
+    radiance = solution.radiance
+    v_mesh = scene.face_mesh[mesh.vertex_face]
+    v_mesh = np.where(mesh.vertex_receiver, v_mesh, -1)
+    e_mesh = scene.face_mesh[mesh.element_face]
+    v_order = np.argsort(v_mesh, kind="stable")
+    e_order = np.argsort(e_mesh, kind="stable")
+    n_m = len(scene.meshes)
+    v_bounds = np.searchsorted(v_mesh[v_order], np.arange(n_m + 1))
+    e_bounds = np.searchsorted(e_mesh[e_order], np.arange(n_m + 1))
+    local_index = np.full(mesh.n_vertices, -1, np.int64)
+    out = []
+    for mi, info in enumerate(scene.meshes):
+        verts = v_order[v_bounds[mi] : v_bounds[mi + 1]]
+        elems = e_order[e_bounds[mi] : e_bounds[mi + 1]]
+        if elems.size == 0:
+            continue
+        local_index[verts] = np.arange(verts.size)
+        tri = local_index[mesh.element_vertices[elems]]
+        if info.flip_winding:
+            tri = tri[:, ::-1]
+        two_layers = bool(np.any(mesh.element_side[elems] == 1))
+        rad = radiance[verts]
+        out.append(
+            MeshBake(
+                prim_path=info.prim_path,
+                instance_roots=tuple(info.instance_roots),
+                points=np.ascontiguousarray(mesh.ref_local[mesh.vertex_point[verts]]),
+                face_vertex_counts=np.full(elems.size, 3, np.int32),
+                face_vertex_indices=np.ascontiguousarray(tri.reshape(-1).astype(np.int32)),
+                radiance=np.ascontiguousarray(rad),
+                display_color=np.ascontiguousarray(rad),
+                **({"double_sided": False} if two_layers and _writer_has_double_sided() else {}),
+            )
+        )
+        local_index[verts] = -1
+    return out
+
+
+def _writer_has_double_sided() -> bool:
+    from .io.usd_writer import MeshBake
+
+    return "double_sided" in getattr(MeshBake, "__dataclass_fields__", {})
+
+
+def file_sha256(path: str) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def _plain(d: dict) -> dict:
+    """customLayerData takes str/int/float/bool only: drop None, cast numpy scalars."""
+    out = {}
+    for k, v in d.items():
+        if v is None:
+            continue
+        if isinstance(v, dict):
+            out[k] = _plain(v)
+        elif isinstance(v, (bool, np.bool_)):
+            out[k] = bool(v)
+        elif isinstance(v, (int, np.integer)):
+            out[k] = int(v)
+        elif isinstance(v, (float, np.floating)):
+            out[k] = float(v)
+        else:
+            out[k] = str(v)
+    return out
+
+
+def bake(
+    input_path: str,
+    output_path: str,
+    settings: Settings | None = None,
+    *,
+    time_code: float | None = None,
+    flatten: bool = False,
+    clamp_reflectance: bool = False,
+    progress=None,
+) -> BakeResult:
+    """Read ``input_path``, solve, and write the baked layer to ``output_path``.
+
+    The input is never modified; the output is written atomically.
+    """
+    from .io.usd_reader import read_stage
+    from .io.usd_writer import write_bake
+
+    t0 = time.perf_counter()
+    input_path = os.fspath(input_path)
+    output_path = os.fspath(output_path)
+    scene = read_stage(input_path, time=time_code, clamp_reflectance=clamp_reflectance)
+    t_read = time.perf_counter()
+    if not scene.meshes:
+        raise SceneError(f"{input_path}: no visible UsdGeom.Mesh prims to bake")
+    if not np.any(scene.face_emission > 0):
+        scene.warnings.append(
+            f"{input_path}: no emitters (no emissiveColor > 0 and no RectLight/DiskLight); the bake is all zero"
+        )
+    solution = solve(scene, settings, progress=progress)
+    t_solve = time.perf_counter()
+    meshes = mesh_bakes(scene, solution)
+    stats = dict(solution.stats)
+    stats.update(time_read_s=t_read - t0, time_solve_s=t_solve - t_read, meshes=len(meshes))
+    layer_data = {
+        "radiosity_usd": _plain(
+            {
+                "version": __version__,
+                "input": {"path": os.path.abspath(input_path), "sha256": file_sha256(input_path)},
+                "time_code": "default" if time_code is None else float(time_code),
+                "settings": asdict(solution.settings),
+                "stats": stats,
+                "units": {"radiance": "W sr^-1 m^-2", "metersPerUnit": scene.meters_per_unit},
+            }
+        )
+    }
+    write_bake(input_path, output_path, meshes, custom_layer_data=layer_data, flatten=flatten)
+    stats["time_write_s"] = time.perf_counter() - t_solve
+    stats["time_total_s"] = time.perf_counter() - t0
+    return BakeResult(scene=scene, solution=solution, output_path=output_path, stats=stats)
+
+
+def radiance_range(result: BakeResult) -> tuple[float, float]:
+    r = result.solution.radiance[result.solution.mesh.vertex_receiver]
+    if r.size == 0:
+        return (0.0, 0.0)
+    return float(r.min()), float(r.max())
+
+
+__all__ = ["bake", "BakeResult", "Settings", "mesh_bakes"]

@@ -1,0 +1,111 @@
+"""``radiosity-usd``: command-line front end (argument parsing, progress, exit codes; no logic).
+
+    radiosity-usd bake INPUT -o OUTPUT [--flatten] [--max-edge M] [--tolerance T] ...
+
+Exit codes: 0 success, 1 a RadiosityError (one-line message on stderr),
+2 bad command line (argparse), 130 interrupted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+
+from . import __version__
+from .errors import RadiosityError
+
+
+def _positive(text: str) -> float:
+    v = float(text)
+    if not v > 0:
+        raise argparse.ArgumentTypeError(f"must be > 0, got {text}")
+    return v
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="radiosity-usd", description="Bake diffuse radiosity into USD.")
+    p.add_argument("--version", action="version", version=f"radiosity-usd {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+    b = sub.add_parser("bake", help="bake a USD stage into an output layer that composes over it")
+    b.add_argument("input", help="input USD file (never modified)")
+    b.add_argument("-o", "--output", required=True, help="output layer (.usda/.usdc/.usd)")
+    b.add_argument("--flatten", action="store_true", help="write one standalone flattened stage")
+    b.add_argument("--max-edge", type=_positive, help="longest element edge in metres (default: scene diagonal / 32)")
+    b.add_argument("--tolerance", type=_positive, default=1e-3, help="stop when unshot power < this fraction of emitted (default 1e-3)")
+    b.add_argument("--max-shots", type=int, default=100_000, help="upper bound on shots (default 100000)")
+    b.add_argument("--max-subsource-power", type=_positive, default=0.05, help="largest share of emitted power per subsource (default 0.05)")
+    b.add_argument("--max-subsource-edge", type=_positive, help="longest subsource edge in metres (default 4 x max edge)")
+    b.add_argument("--near-distance", type=_positive, default=1.0, help="normalised distance below which subsources are split per receiver (default 1.0)")
+    b.add_argument("--crease-angle", type=float, default=20.0, help="degrees; vertices split where faces meet more sharply (default 20)")
+    b.add_argument("--time", type=float, default=None, help="time code to read the stage at (default: the default time)")
+    b.add_argument("--clamp-reflectance", action="store_true", help="clamp reflectance >= 1 to 0.999 instead of failing")
+    b.add_argument("--json", action="store_true", help="print the summary as JSON")
+    b.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
+    b.add_argument("-v", "--verbose", action="store_true", help="print warnings and per-shot progress")
+    return p
+
+
+def _cmd_bake(args) -> int:
+    from .api import bake
+    from .solver import Settings
+
+    settings = Settings(
+        max_edge=args.max_edge,
+        tolerance=args.tolerance,
+        max_shots=args.max_shots,
+        max_subsource_power=args.max_subsource_power,
+        max_subsource_edge=args.max_subsource_edge,
+        near_distance=args.near_distance,
+        crease_angle=args.crease_angle,
+    )
+    progress = None
+    if args.verbose:
+        def progress(shot, residual):
+            print(f"shot {shot}: residual {residual:.3e}", file=sys.stderr)
+
+    result = bake(
+        args.input,
+        args.output,
+        settings,
+        time_code=args.time,
+        flatten=args.flatten,
+        clamp_reflectance=args.clamp_reflectance,
+        progress=progress,
+    )
+    s = result.stats
+    if args.json:
+        print(json.dumps({"output": result.output_path, "warnings": result.scene.warnings, **s}, default=float))
+    elif not args.quiet:
+        for w in result.scene.warnings:
+            print(f"warning: {w}", file=sys.stderr)
+        conv = "converged" if s.get("converged", True) else "NOT converged (max shots reached)"
+        print(
+            f"baked {s['meshes']} meshes -> {result.output_path}\n"
+            f"  {s['vertices']} vertices, {s['elements']} elements, {s['shots']} shots, {s['rays']} rays\n"
+            f"  residual {s['residual']:.2e} of emitted power ({conv})\n"
+            f"  time: read {s['time_read_s']:.2f} s, mesh {s['time_mesh_s']:.2f} s, bsp {s['time_bsp_s']:.2f} s, "
+            f"shoot {s['time_shoot_s']:.2f} s, write {s['time_write_s']:.2f} s, total {s['time_total_s']:.2f} s"
+        )
+    return 0
+
+
+def main(argv=None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=logging.WARNING if getattr(args, "verbose", False) else logging.ERROR,
+                        format="%(levelname)s: %(message)s")
+    try:
+        if args.command == "bake":
+            return _cmd_bake(args)
+    except RadiosityError as e:
+        print(f"radiosity-usd: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print("radiosity-usd: interrupted", file=sys.stderr)
+        return 130
+    return 2
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
