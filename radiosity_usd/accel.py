@@ -1,0 +1,415 @@
+"""BSP tree over the scene's triangles for ray visibility (thesis §4.2).
+
+``build_bsp`` builds an autopartition (every splitting plane is spanned by a
+scene triangle, Paterson & Yao's randomised choice among a few candidates),
+then flattens it into the arrays that :mod:`radiosity_usd.kernels.bsp` walks.
+The tree answers the two questions an integrator asks (pbrt's ``Intersect`` /
+``IntersectP``): :meth:`BSPTree.closest_hit` and :meth:`BSPTree.occluded`.
+
+Triangles coplanar with a node's plane are stored at the node.  A large
+coplanar set (a meshed wall: more than :data:`COPLANAR_MAX`) would make every
+ray crossing the plane test all of it, so it is handed down instead, alone in
+a subtree (behind a node repeating the plane when both sides are occupied),
+and sorted there by in-plane splits: planes through an edge of one of its
+triangles, perpendicular to it (a 2D autopartition).
+
+The build is level-synchronous: a work list holds all nodes of one tree level
+and every step (sampling candidates, classifying every triangle reference
+against every candidate plane, choosing, routing to the children) is one
+vectorised numpy operation over the whole level, so the Python overhead is per
+level, not per node.  No recursion.
+
+Lengths are in the units of ``vertices`` (metres in a Scene).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .kernels.bsp import (
+    STACK_SIZE,
+    bsp_closest_hit_batch,
+    bsp_occluded_batch,
+)
+
+#: Deepest tree the builder makes (nodes on the longest root-to-leaf path).
+#: The kernels' fixed stack holds two entries per level, so this is
+#: ``STACK_SIZE // 2``; nodes at this depth become buckets that list their
+#: remaining triangles.
+MAX_DEPTH = STACK_SIZE // 2
+
+#: Vertices within ``COPLANAR_REL_TOL * (bounding-box diagonal)`` of a plane
+#: count as lying on it: a triangle with all three vertices on the plane is
+#: stored at the node; otherwise it goes to the side(s) its other vertices are on.
+COPLANAR_REL_TOL = 1e-10
+
+#: Floor of the coplanarity tolerance relative to the largest coordinate
+#: magnitude, so that scenes far from the origin stay above float rounding.
+COPLANAR_FLOAT_FLOOR = 1e3 * np.finfo(np.float64).eps
+
+#: Triangles with ``|e1 x e2| <= DEGENERATE_REL_TOL * diagonal**2`` (twice the
+#: area) are dropped: they cannot occlude.
+DEGENERATE_REL_TOL = 1e-20
+
+#: Coplanar triangles kept at a node; a larger set (a meshed wall) is handed
+#: down to a child and sorted there by in-plane splits along its edges.
+COPLANAR_MAX = 8
+
+# References classified per numpy call in the build (bounds its memory).
+_CHUNK = 1 << 16
+
+# Kinds of triangle references during the build (see build_bsp).
+_FULL, _IN_PLANE, _THIN = 0, 1, 2
+
+#: Weight of a split triangle against the front/back imbalance in the choice
+#: of the splitting plane: cost = SPLIT_WEIGHT * n_split + |n_front - n_back|.
+SPLIT_WEIGHT = 8
+
+
+@dataclass
+class BSPTree:
+    """A flattened BSP tree (see :mod:`radiosity_usd.kernels.bsp` for the layout).
+
+    Root is node 0; an empty tree has ``n_nodes == 0`` and reports no hit.
+    """
+
+    node_plane: np.ndarray
+    """(N, 4) float64 ``[nx, ny, nz, w]``: unit normal, plane ``n . x = w``
+    (all zeros for a bucket leaf)."""
+    node_front: np.ndarray
+    """(N,) int32 front child (``n . x > w``), -1 for none."""
+    node_back: np.ndarray
+    """(N,) int32 back child, -1 for none."""
+    node_first: np.ndarray
+    """(N,) int32 first index of the node's triangles in ``node_tris``."""
+    node_count: np.ndarray
+    """(N,) int32 number of the node's triangles."""
+    node_tris: np.ndarray
+    """(K,) int32 original triangle ids, grouped by node."""
+    v0: np.ndarray
+    """(T, 3) float64 first corner of every input triangle."""
+    e1: np.ndarray
+    """(T, 3) float64 ``v1 - v0``."""
+    e2: np.ndarray
+    """(T, 3) float64 ``v2 - v0``."""
+    depth: int
+    """Nodes on the longest root-to-leaf path (0 for an empty tree)."""
+    tolerance: float = 0.0
+    """The coplanarity tolerance used, in length units."""
+    _stats: dict = field(default_factory=dict, repr=False)
+
+    @property
+    def n_nodes(self) -> int:
+        return int(self.node_plane.shape[0])
+
+    @property
+    def n_references(self) -> int:
+        return int(self.node_tris.shape[0])
+
+    def arrays(self) -> tuple:
+        """The tree arrays in the order the kernels take them (after the ray)."""
+        return (self.node_plane, self.node_front, self.node_back, self.node_first,
+                self.node_count, self.node_tris, self.v0, self.e1, self.e2)
+
+    def stats(self) -> dict:
+        """Size and build statistics (plain Python numbers)."""
+        leaves = (self.node_front < 0) & (self.node_back < 0)
+        buckets = ~self.node_plane.any(axis=1) if self.n_nodes else np.zeros(0, bool)
+        n_used = int(np.unique(self.node_tris).size)
+        out = dict(
+            n_triangles=int(self.v0.shape[0]),
+            n_occluders=n_used,
+            n_nodes=self.n_nodes,
+            n_leaves=int(leaves.sum()),
+            n_buckets=int(buckets.sum()),
+            n_references=self.n_references,
+            references_per_occluder=self.n_references / n_used if n_used else 0.0,
+            depth=int(self.depth),
+            max_node_triangles=int(self.node_count.max()) if self.n_nodes else 0,
+            tolerance=float(self.tolerance),
+        )
+        out.update(self._stats)
+        return out
+
+    def occluded(self, origins, targets, eps: float = 1e-9) -> np.ndarray:
+        """Is each segment ``origins[r] -> targets[r]`` blocked?
+
+        origins, targets : (..., 3) float64, length units.
+        eps : relative margin excluded at both ends: hits count for
+            ``t in (eps, 1 - eps)`` with ``d = target - origin``.
+        Returns (...,) bool.  Rays with NaN are reported unblocked.
+        """
+        o, shape = _rays(origins, "origins")
+        q, shape_q = _rays(targets, "targets")
+        if shape != shape_q:
+            raise ValueError(f"origins {shape} and targets {shape_q} differ in shape")
+        out = bsp_occluded_batch(o, q, float(eps), *self.arrays())
+        return out.reshape(shape)
+
+    def closest_hit(self, origins, directions, t_max: float = np.inf):
+        """Nearest hit of each ray ``o + t d`` with ``0 < t < t_max``.
+
+        origins, directions : (..., 3) float64 (``d`` need not be unit length).
+        Returns ``t (...,) float64`` (``inf`` on a miss) and
+        ``tri (...,) int32`` (original triangle id, ``-1`` on a miss).
+        """
+        o, shape = _rays(origins, "origins")
+        d, shape_d = _rays(directions, "directions")
+        if shape != shape_d:
+            raise ValueError(f"origins {shape} and directions {shape_d} differ in shape")
+        t, tri = bsp_closest_hit_batch(o, d, float(t_max), *self.arrays())
+        return t.reshape(shape), tri.reshape(shape)
+
+
+def _rays(a, name):
+    a = np.asarray(a, dtype=np.float64)
+    if a.ndim == 0 or a.shape[-1] != 3:
+        raise ValueError(f"{name} must have shape (..., 3), got {a.shape}")
+    shape = a.shape[:-1]
+    return np.ascontiguousarray(a.reshape(-1, 3)), shape
+
+
+def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 8,
+              leaf_size: int = 1, max_depth: int = MAX_DEPTH) -> BSPTree:
+    """Build a BSP tree whose planes are spanned by the scene's triangles.
+
+    vertices : (P, 3) float64, length units.
+    triangles : (T, 3) int32 vertex indices; triangle ids in the tree are rows
+        of this array.  Zero-area (and non-finite) triangles are dropped.
+    seed : seeds ``numpy.random.default_rng``; the tree is a deterministic
+        function of the input and the seed.
+    candidates : triangles sampled per node as plane candidates; the plane
+        minimising ``SPLIT_WEIGHT * split + |front - back|`` is used.
+    leaf_size : nodes with at most this many triangles (and more than one)
+        become bucket leaves instead of being split further.
+    max_depth : depth cap (at most :data:`MAX_DEPTH`, the kernels' stack).
+    """
+    t_start = time.perf_counter()
+    vertices = np.ascontiguousarray(vertices, dtype=np.float64)
+    triangles = np.ascontiguousarray(triangles, dtype=np.int64)
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise ValueError(f"vertices must have shape (P, 3), got {vertices.shape}")
+    if triangles.ndim != 2 or triangles.shape[1] != 3:
+        raise ValueError(f"triangles must have shape (T, 3), got {triangles.shape}")
+    if triangles.size and (triangles.min() < 0 or triangles.max() >= vertices.shape[0]):
+        raise ValueError("triangle vertex index out of range")
+    candidates = max(int(candidates), 1)
+    max_depth = int(min(max(max_depth, 1), MAX_DEPTH))
+    rng = np.random.default_rng(seed)
+
+    # Triangle corners, edges, planes (one row per input triangle).
+    V = vertices[triangles]  # (T, 3, 3)
+    n_tri = V.shape[0]
+    v0 = np.ascontiguousarray(V[:, 0])
+    e1 = np.ascontiguousarray(V[:, 1] - V[:, 0])
+    e2 = np.ascontiguousarray(V[:, 2] - V[:, 0])
+    finite = np.isfinite(V).all(axis=(1, 2))
+    if finite.any():
+        pts = V[finite].reshape(-1, 3)
+        diag = float(np.linalg.norm(pts.max(axis=0) - pts.min(axis=0)))
+        magnitude = float(np.abs(pts).max())
+    else:
+        diag = magnitude = 0.0
+    tol = max(COPLANAR_REL_TOL * diag, COPLANAR_FLOAT_FLOOR * magnitude)
+    with np.errstate(invalid="ignore", over="ignore"):
+        cross = np.cross(e1, e2)
+        area2 = np.linalg.norm(cross, axis=1)
+        valid = finite & (area2 > DEGENERATE_REL_TOL * diag * diag)
+    normal = np.zeros((n_tri, 3))
+    normal[valid] = cross[valid] / area2[valid, None]
+    Vz = np.where(valid[:, None, None], V, 0.0)  # no NaN from dropped triangles
+    offset = np.einsum("tc,tc->t", normal, Vz.mean(axis=1))
+    # Only triangles lying within the tolerance of their own plane may span a
+    # node plane (thin slivers do not define one; they still occlude).
+    own = np.abs(np.einsum("tvc,tc->tv", Vz, normal) - offset[:, None]).max(axis=1, initial=0.0)
+    eligible = valid & (own <= 0.25 * tol)
+
+    # Edges (start corner, vector) for the in-plane splits of large coplanar sets.
+    edge_vec = np.stack([Vz[:, 1] - Vz[:, 0], Vz[:, 2] - Vz[:, 1], Vz[:, 0] - Vz[:, 2]], axis=1)
+
+    # Output, per node in creation (breadth-first) order.
+    planes, fronts, backs, level_start = [], [], [], []
+    stored_node, stored_tri = [], []
+    n_nodes = 0
+    depth = 0
+
+    # Work list: the current level's references (triangle, local node, kind),
+    # sorted by node.  Kind FULL may span a node plane; IN_PLANE lies on a
+    # plane that bounds its whole subtree (part of a large coplanar set handed
+    # down), so it only offers in-plane edge splits; THIN offers nothing.
+    ref_tri = np.flatnonzero(valid)
+    ref_node = np.zeros(ref_tri.size, dtype=np.int64)
+    ref_kind = np.where(eligible[ref_tri], _FULL, _THIN).astype(np.int8)
+    level_nodes = 1 if ref_tri.size else 0
+    # Nodes whose plane is imposed by their parent: the parent's own plane
+    # again, to separate a handed-down coplanar set (front) from the rest.
+    forced = np.zeros(level_nodes, dtype=bool)
+    forced_plane = np.zeros((level_nodes, 4))
+    level = 0
+    while level_nodes:
+        gid0 = n_nodes
+        m = level_nodes
+        level_start.append(gid0)
+        n_nodes += m
+        depth = level + 1
+        rows = np.arange(m)
+        counts = np.bincount(ref_node, minlength=m)
+        starts = np.cumsum(counts) - counts
+        full = np.flatnonzero(ref_kind == _FULL)
+        inpl = np.flatnonzero(ref_kind == _IN_PLANE)
+        n_full = np.bincount(ref_node[full], minlength=m)
+        n_inpl = np.bincount(ref_node[inpl], minlength=m)
+        # Plane of a triangle (thesis §4.2); once only handed-down coplanar
+        # triangles are left, an in-plane split along an edge of one of them,
+        # or (few left, or no useful split) their own plane, storing them all.
+        by_tri = ~forced & (n_full > 0)
+        in_plane = ~forced & (n_full == 0) & (n_inpl > 0)
+        by_edge = in_plane & (counts > COPLANAR_MAX)
+        bucket = (~(by_tri | in_plane | forced) | ((counts > 1) & (counts <= leaf_size) & by_tri)
+                  | (level + 1 >= max_depth))
+
+        # Sample the candidate planes of every node (with replacement); column
+        # k is the plane of the first sampled triangle (an in-plane leaf's plane).
+        k = candidates
+        u = rng.random((m, k))
+        pool = np.where(n_full > 0, n_full, n_inpl)
+        pool_start = np.where(n_full > 0, np.cumsum(n_full) - n_full, np.cumsum(n_inpl) - n_inpl)
+        pick = np.minimum((u * pool[:, None]).astype(np.int64), np.maximum(pool - 1, 0)[:, None])
+        slot = pool_start[:, None] + pick
+        cand_full = ref_tri[full[np.minimum(slot, full.size - 1)]] if full.size else np.zeros_like(slot)
+        cand_inpl = ref_tri[inpl[np.minimum(slot, inpl.size - 1)]] if inpl.size else np.zeros_like(slot)
+        cand_tri = np.where((n_full > 0)[:, None], cand_full, cand_inpl)
+        cand_tri = np.concatenate([cand_tri, cand_tri[:, :1]], axis=1)  # (m, k + 1)
+        cn = normal[cand_tri]  # (m, k + 1, 3)
+        cw = offset[cand_tri]  # (m, k + 1)
+        # in-plane split: the plane through a random edge, perpendicular to the triangle
+        edge = rng.integers(0, 3, size=(m, k))
+        en = np.cross(edge_vec[cand_tri[:, :k], edge], cn[:, :k])
+        en_len = np.linalg.norm(en, axis=2, keepdims=True)
+        en = np.divide(en, en_len, out=np.zeros_like(en), where=en_len > 0)
+        ew = np.einsum("mkc,mkc->mk", en, Vz[cand_tri[:, :k], edge])
+        cn[:, :k] = np.where(by_edge[:, None, None], en, cn[:, :k])
+        cw[:, :k] = np.where(by_edge[:, None], ew, cw[:, :k])
+        cn = np.where(forced[:, None, None], forced_plane[:, None, :3], cn)
+        cw = np.where(forced[:, None], forced_plane[:, None, 3], cw)
+
+        # Side of every reference against each of its node's candidates: some
+        # vertex beyond +tol (pos), some beyond -tol (neg); in chunks of refs.
+        pos = np.empty((ref_tri.size, k + 1), dtype=bool)
+        neg = np.empty((ref_tri.size, k + 1), dtype=bool)
+        for c0 in range(0, ref_tri.size, _CHUNK):
+            c = slice(c0, c0 + _CHUNK)
+            D = np.einsum("rvc,rkc->rkv", Vz[ref_tri[c]], cn[ref_node[c]]) - cw[ref_node[c]][:, :, None]
+            pos[c] = (D > tol).any(axis=2)
+            neg[c] = (D < -tol).any(axis=2)
+        n_front = np.add.reduceat(pos.astype(np.int64), starts, axis=0)
+        n_back = np.add.reduceat(neg.astype(np.int64), starts, axis=0)
+        n_split = np.add.reduceat((pos & neg).astype(np.int64), starts, axis=0)
+        cost = (SPLIT_WEIGHT * n_split + np.abs(n_front - n_back)).astype(np.float64)
+        # an edge split must pay: cost below the node's triangle count
+        cost[:, :k][by_edge[:, None] & (cost[:, :k] >= counts[:, None])] = np.inf
+        best = np.argmin(cost[:, :k], axis=1)  # first minimum: deterministic
+        best[(in_plane & ~np.isfinite(cost[rows, best])) | (in_plane & ~by_edge)] = k
+        best[forced] = 0
+
+        node_plane = np.zeros((m, 4))
+        node_plane[:, :3] = cn[rows, best]
+        node_plane[:, 3] = cw[rows, best]
+        node_plane[bucket] = 0.0
+        planes.append(node_plane)
+
+        # Route each reference by the chosen plane: store, front, back (or both).
+        sel = best[ref_node]
+        r_all = np.arange(ref_tri.size)
+        r_front = pos[r_all, sel] & ~bucket[ref_node]
+        r_back = neg[r_all, sel] & ~bucket[ref_node]
+        r_store = ~r_front & ~r_back
+        # A large coplanar set is not stored but handed down, marked IN_PLANE,
+        # so that in-plane splits sort it (meshed walls): into an empty child
+        # directly, else to a back child that repeats this plane and puts the
+        # set alone in its front child.
+        n_store = np.bincount(ref_node[r_store], minlength=m)
+        nf_best = n_front[rows, best]
+        nb_best = n_back[rows, best]
+        hand_down = by_tri & ~bucket & (n_store > COPLANAR_MAX)
+        to_front = hand_down & (nf_best == 0) & (nb_best > 0)
+        to_back = hand_down & ~to_front
+        moved = r_store & (hand_down[ref_node] | forced[ref_node])
+        r_front |= moved & (to_front | forced)[ref_node]
+        r_back |= moved & to_back[ref_node]
+        r_store &= ~moved
+        kind = np.where(moved & eligible[ref_tri], _IN_PLANE, ref_kind).astype(np.int8)
+        stored_node.append(gid0 + ref_node[r_store])
+        stored_tri.append(ref_tri[r_store])
+
+        # Children of this level, numbered in (node, front before back) order.
+        has_front = np.bincount(ref_node[r_front], minlength=m) > 0
+        has_back = np.bincount(ref_node[r_back], minlength=m) > 0
+        child_key = np.stack([has_front, has_back], axis=1).ravel()  # slot 2*node + side
+        child_rank = np.cumsum(child_key) - 1
+        next_gid0 = n_nodes
+        fronts.append(np.where(has_front, next_gid0 + child_rank[0::2], -1))
+        backs.append(np.where(has_back, next_gid0 + child_rank[1::2], -1))
+        child_forced = np.zeros((m, 2), dtype=bool)
+        child_forced[:, 1] = to_back & (nb_best > 0)
+        child_plane = np.repeat(node_plane, 2, axis=0)
+        forced = child_forced.ravel()[child_key]
+        forced_plane = child_plane[child_key]
+
+        key = np.concatenate([2 * ref_node[r_front], 2 * ref_node[r_back] + 1])
+        order = np.argsort(key, kind="stable")
+        ref_tri = np.concatenate([ref_tri[r_front], ref_tri[r_back]])[order]
+        ref_kind = np.concatenate([kind[r_front], kind[r_back]])[order]
+        ref_node = child_rank[key[order]]
+        level_nodes = int(child_key.sum())
+        level += 1
+
+    if n_nodes:
+        # Renumber the nodes depth-first (pre-order, front child right after
+        # its parent) so that a walk touches neighbouring memory.
+        front = np.concatenate(fronts)
+        back = np.concatenate(backs)
+        bounds = level_start + [n_nodes]
+        size = np.ones(n_nodes, dtype=np.int64)
+        for lo, hi in zip(bounds[-2::-1], bounds[:0:-1]):  # deepest level first
+            f, b = front[lo:hi], back[lo:hi]
+            size[lo:hi] += np.where(f >= 0, size[f], 0) + np.where(b >= 0, size[b], 0)
+        pre = np.zeros(n_nodes, dtype=np.int64)
+        for lo, hi in zip(bounds[:-1], bounds[1:]):
+            f, b = front[lo:hi], back[lo:hi]
+            pre[f[f >= 0]] = pre[lo:hi][f >= 0] + 1
+            pre[b[b >= 0]] = (pre[lo:hi] + 1 + np.where(f >= 0, size[f], 0))[b >= 0]
+        node_plane = np.empty((n_nodes, 4))
+        node_plane[pre] = np.concatenate(planes)
+        node_front = np.empty(n_nodes, dtype=np.int32)
+        node_front[pre] = np.where(front >= 0, pre[front], -1)
+        node_back = np.empty(n_nodes, dtype=np.int32)
+        node_back[pre] = np.where(back >= 0, pre[back], -1)
+        s_node = pre[np.concatenate(stored_node)]
+        s_tri = np.concatenate(stored_tri)
+        order = np.argsort(s_node, kind="stable")
+        node_tris = s_tri[order].astype(np.int32)
+        node_count = np.bincount(s_node, minlength=n_nodes).astype(np.int32)
+        node_first = (np.cumsum(node_count) - node_count).astype(np.int32)
+    else:
+        node_plane = np.zeros((0, 4))
+        node_front = node_back = node_first = node_count = np.zeros(0, np.int32)
+        node_tris = np.zeros(0, np.int32)
+
+    return BSPTree(
+        node_plane=node_plane,
+        node_front=node_front,
+        node_back=node_back,
+        node_first=node_first,
+        node_count=node_count,
+        node_tris=node_tris,
+        v0=v0, e1=e1, e2=e2,
+        depth=int(depth),
+        tolerance=float(tol),
+        _stats=dict(build_seconds=time.perf_counter() - t_start, seed=int(seed),
+                    candidates=candidates, leaf_size=int(leaf_size),
+                    n_dropped=int(n_tri - valid.sum())),
+    )
