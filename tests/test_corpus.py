@@ -66,3 +66,15 @@ def test_corpus_file_bakes_or_fails_with_one_clear_line(entry, tmp_path, capsys)
         assert len(err) == 1 and expected in err[0], err
         if expected == "reflectance":
             assert "/" in err[0].split("error:", 1)[1]  # names the prim
+
+
+@pytest.mark.skipif(not CORPUS.exists(), reason="usd-corpus not present")
+@pytest.mark.parametrize(
+    "entry", [pytest.param(e, id=e.split("/")[-1]) for e, v in EXPECTED.items() if v == "reflectance"]
+)
+def test_refused_reflectance_bakes_when_clamping_is_asked_for(entry, tmp_path):
+    src = CORPUS / entry
+    out = tmp_path / "baked.usda"
+    rc = main(["bake", str(src), "-o", str(out), "--clamp-reflectance", "--tolerance", "1e-2", "--max-shots", "40", "-q"])
+    assert rc == 0
+    assert validate_output(str(out), baseline=str(src)) == []
