@@ -14,8 +14,12 @@ stamp=$(sha256sum pyproject.toml | cut -c1-16)
 if [ ! -x "$VENV/bin/python" ] || [ "$(cat "$VENV/.stamp" 2>/dev/null)" != "$stamp" ]; then
   echo "setting up $VENV (first run only) ..." >&2
   [ -x "$VENV/bin/python" ] || "$PY" -m venv "$VENV"
-  "$VENV/bin/python" -m pip install -q --upgrade pip >&2
-  "$VENV/bin/python" -m pip install -q -e '.[test]' >&2
+  log="$VENV/install.log"
+  if ! { "$VENV/bin/python" -m pip install --upgrade pip && "$VENV/bin/python" -m pip install -e '.[test]'; } > "$log" 2>&1; then
+    tail -n 30 "$log" >&2
+    echo "error: installing the project into $VENV failed (full log: $log)" >&2
+    exit 1
+  fi
   echo "$stamp" > "$VENV/.stamp"
 fi
 task=${1:-}

@@ -60,17 +60,13 @@ def mesh_bakes(scene: Scene, solution: Solution) -> list:
                 face_vertex_indices=np.ascontiguousarray(tri.reshape(-1).astype(np.int32)),
                 radiance=np.ascontiguousarray(rad),
                 display_color=np.ascontiguousarray(rad),
-                **({"double_sided": False} if two_layers and _writer_has_double_sided() else {}),
+                face_parent=scene.face_source_index[mesh.element_face[elems]].astype(np.int64),
+                # a double-sided mesh is written as two single-sided layers, one per side
+                double_sided=False if two_layers else None,
             )
         )
         local_index[verts] = -1
     return out
-
-
-def _writer_has_double_sided() -> bool:
-    from .io.usd_writer import MeshBake
-
-    return "double_sided" in getattr(MeshBake, "__dataclass_fields__", {})
 
 
 def file_sha256(path: str) -> str:

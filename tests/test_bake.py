@@ -151,3 +151,48 @@ def test_output_equal_to_input_is_refused(tmp_path):
     before = sha(src)
     assert main(["bake", str(src), "-o", str(src), "-q"]) == 1
     assert sha(src) == before
+
+
+def _double_sided_card(path):
+    """A double-sided grey card lit from above by an emitter: only its top side is lit."""
+    from pxr import Gf, Sdf, UsdShade
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    for name, z, normal_up, le, ds in (("Card", 0.0, True, 0.0, True), ("Lamp", 1.0, False, 1.0, False)):
+        m = UsdGeom.Mesh.Define(stage, f"/World/{name}")
+        quad = [(0, 0, z), (1, 0, z), (1, 1, z), (0, 1, z)]
+        m.CreatePointsAttr([Gf.Vec3f(*p) for p in quad])
+        m.CreateFaceVertexCountsAttr([4])
+        m.CreateFaceVertexIndicesAttr([0, 1, 2, 3] if normal_up else [0, 3, 2, 1])
+        m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+        m.CreateDoubleSidedAttr(ds)
+        mat = UsdShade.Material.Define(stage, f"/World/M{name}")
+        sh = UsdShade.Shader.Define(stage, f"/World/M{name}/S")
+        sh.CreateIdAttr("UsdPreviewSurface")
+        sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0.5, 0.5, 0.5))
+        sh.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(le, le, le))
+        mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+        UsdShade.MaterialBindingAPI.Apply(m.GetPrim()).Bind(mat)
+    stage.SetDefaultPrim(stage.GetPrimAtPath("/World"))
+    stage.GetRootLayer().Save()
+    return path
+
+
+def test_double_sided_mesh_is_written_as_two_single_sided_layers(tmp_path):
+    src = _double_sided_card(tmp_path / "card.usda")
+    out = tmp_path / "card_baked.usda"
+    bake(src, out, Settings(max_edge=0.25, tolerance=1e-9))
+    assert validate_output(str(out)) == []
+    stage = Usd.Stage.Open(str(out))
+    card = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Card"))
+    assert card.GetDoubleSidedAttr().Get() is False
+    pts = np.array(card.GetPointsAttr().Get(), float)
+    idx = np.array(card.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+    rad = np.array(UsdGeom.PrimvarsAPI(card.GetPrim()).GetPrimvar("radiosity:radiance").Get(), float)
+    nz = np.cross(pts[idx[:, 1]] - pts[idx[:, 0]], pts[idx[:, 2]] - pts[idx[:, 0]])[:, 2]
+    up, down = idx[nz > 0], idx[nz < 0]
+    assert up.shape == down.shape and up.shape[0] > 0
+    # top layer: rho * F * E with E = pi; bottom layer: nothing reaches it
+    assert np.all(rad[up.ravel(), 0] > 0.05) and np.all(rad[down.ravel()] == 0.0)

@@ -14,7 +14,7 @@ import pytest
 from radiosity_usd.cli import main
 from radiosity_usd.io.usd_writer import validate_output
 
-CORPUS = Path(__file__).resolve().parents[2] / "shared" / "usd-corpus"
+CORPUS = (Path(__file__).resolve().parents[2] / "shared" / "usd-corpus").resolve()
 
 # entry file -> "bake" or the start of the error it must give (reflectance 1.0 is refused by design)
 EXPECTED = {
