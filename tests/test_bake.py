@@ -196,3 +196,80 @@ def test_double_sided_mesh_is_written_as_two_single_sided_layers(tmp_path):
     assert up.shape == down.shape and up.shape[0] > 0
     # top layer: rho * F * E with E = pi; bottom layer: nothing reaches it
     assert np.all(rad[up.ravel(), 0] > 0.05) and np.all(rad[down.ravel()] == 0.0)
+
+
+def test_rect_light_and_emissive_mesh_light_the_floor_alike(tmp_path):
+    # the same light as a UsdLux RectLight or as an emissive quad: the floor sees the same
+    settings = Settings(max_edge=0.06, tolerance=1e-2)
+    floors = {}
+    for light in ("emissive_mesh", "rect_light"):
+        src = samples.cornell_box(tmp_path / f"{light}.usda", light=light)
+        bake(src, tmp_path / f"{light}_out.usda", settings)
+        floors[light] = composed_meshes(tmp_path / f"{light}_out.usda")["/CornellBox/Geometry/floor"]
+    a, b = floors["emissive_mesh"], floors["rect_light"]
+    assert a["radiance"].shape == b["radiance"].shape
+    ma, mb = a["radiance"].mean(axis=0), b["radiance"].mean(axis=0)
+    np.testing.assert_allclose(mb, ma, rtol=0.02)
+    assert ma[1] > 0.03  # lit (the direct light alone gives about 0.12 at the centre)
+
+
+def _flat_lamp_stage(path, *, left_handed: bool, mirror: bool):
+    """A receiver quad whose front faces the lamp above only when orientation and
+    transform are honoured."""
+    from pxr import Gf, Sdf, UsdShade
+
+    stage = Usd.Stage.CreateNew(str(path))
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    rx = UsdGeom.Xform.Define(stage, "/World/R")
+    if mirror:
+        rx.AddScaleOp().Set(Gf.Vec3f(-1, 1, 1))  # a mirror: flips the front side again
+    m = UsdGeom.Mesh.Define(stage, "/World/R/Card")
+    m.CreatePointsAttr([Gf.Vec3f(-0.5, 0, 0), Gf.Vec3f(0.5, 0, 0), Gf.Vec3f(0.5, 1, 0), Gf.Vec3f(-0.5, 1, 0)])
+    m.CreateFaceVertexCountsAttr([4])
+    # front = +z in local space; a mirroring transform keeps the front (normals transform
+    # with the inverse transpose), so only the orientation decides the winding
+    up_right_handed = [0, 1, 2, 3]
+    m.CreateFaceVertexIndicesAttr(up_right_handed[::-1] if left_handed else up_right_handed)
+    m.CreateOrientationAttr(UsdGeom.Tokens.leftHanded if left_handed else UsdGeom.Tokens.rightHanded)
+    m.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    lamp = UsdGeom.Mesh.Define(stage, "/World/Lamp")
+    lamp.CreatePointsAttr([Gf.Vec3f(-0.5, 0, 1), Gf.Vec3f(0.5, 0, 1), Gf.Vec3f(0.5, 1, 1), Gf.Vec3f(-0.5, 1, 1)])
+    lamp.CreateFaceVertexCountsAttr([4])
+    lamp.CreateFaceVertexIndicesAttr([0, 3, 2, 1])
+    lamp.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    mat = UsdShade.Material.Define(stage, "/World/LampMat")
+    sh = UsdShade.Shader.Define(stage, "/World/LampMat/S")
+    sh.CreateIdAttr("UsdPreviewSurface")
+    sh.CreateInput("emissiveColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(1, 1, 1))
+    sh.CreateInput("diffuseColor", Sdf.ValueTypeNames.Color3f).Set(Gf.Vec3f(0, 0, 0))
+    mat.CreateSurfaceOutput().ConnectToSource(sh.ConnectableAPI(), "surface")
+    UsdShade.MaterialBindingAPI.Apply(lamp.GetPrim()).Bind(mat)
+    stage.GetRootLayer().Save()
+    return path
+
+
+@pytest.mark.parametrize("left_handed,mirror", [(False, False), (True, False), (False, True), (True, True)])
+def test_left_handed_and_mirrored_meshes_keep_their_front_side(tmp_path, left_handed, mirror):
+    src = _flat_lamp_stage(tmp_path / "s.usda", left_handed=left_handed, mirror=mirror)
+    out = tmp_path / "o.usda"
+    bake(src, out, Settings(max_edge=0.3, tolerance=1e-9))
+    assert validate_output(str(out)) == []
+    stage = Usd.Stage.Open(str(out))
+    card = UsdGeom.Mesh(stage.GetPrimAtPath("/World/R/Card"))
+    assert card.GetOrientationAttr().Get() == (UsdGeom.Tokens.leftHanded if left_handed else UsdGeom.Tokens.rightHanded)
+    rad = np.array(UsdGeom.PrimvarsAPI(card.GetPrim()).GetPrimvar("radiosity:radiance").Get(), float)
+    assert np.all(rad > 0.05)  # lit: its front faced the lamp
+    # the written faces, read with the authored orientation and transform, still face +z
+    xf = np.array(UsdGeom.Xformable(card.GetPrim()).ComputeLocalToWorldTransform(Usd.TimeCode.Default()))
+    pts = np.array(card.GetPointsAttr().Get(), float)
+    w = np.c_[pts, np.ones(len(pts))] @ xf
+    idx = np.array(card.GetFaceVertexIndicesAttr().Get()).reshape(-1, 3)
+    nz = np.cross(w[idx[:, 1], :3] - w[idx[:, 0], :3], w[idx[:, 2], :3] - w[idx[:, 0], :3])[:, 2]
+    if left_handed:
+        nz = -nz
+    if np.linalg.det(xf[:3, :3]) < 0:
+        nz = -nz
+    assert np.all(nz > 0)
