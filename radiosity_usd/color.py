@@ -62,3 +62,8 @@ def _blackbody_rgb_cached(temps: tuple[float, ...]) -> np.ndarray:
     rgb.setflags(write=False)
     return rgb
 
+
+
+def srgb_encode(linear) -> np.ndarray:
+    """IEC 61966-2-1 sRGB encoding (colour-science's ``cctf_encoding``) of linear values in [0, 1]."""
+    return np.asarray(_colour().cctf_encoding(np.asarray(linear, dtype=np.float64), function="sRGB"), np.float64)
