@@ -273,3 +273,23 @@ def test_left_handed_and_mirrored_meshes_keep_their_front_side(tmp_path, left_ha
     if np.linalg.det(xf[:3, :3]) < 0:
         nz = -nz
     assert np.all(nz > 0)
+
+
+def test_results_do_not_depend_on_thread_count_or_run(tmp_path):
+    script = (
+        "import sys, numpy as np\n"
+        "from radiosity_usd import Settings, bake\n"
+        "r = bake(sys.argv[1], sys.argv[2], Settings(max_edge=0.08, tolerance=1e-4))\n"
+        "np.save(sys.argv[3], r.solution.radiance)\n"
+    )
+    outs = []
+    for i, threads in enumerate(("1", "2", "2")):
+        npy = tmp_path / f"r{i}.npy"
+        env = dict(__import__("os").environ, NUMBA_NUM_THREADS=threads)
+        subprocess.run([sys.executable, "-c", script, str(SAMPLES / "emitter_blocker.usda"), str(tmp_path / f"o{i}.usda"), str(npy)],
+                       check=True, env=env, capture_output=True)
+        outs.append(np.load(npy))
+    assert outs[0].shape == outs[1].shape and outs[0].size > 100
+    assert np.array_equal(outs[1], outs[2])  # the same input gives bitwise-identical output
+    scale = np.abs(outs[0]).max()
+    np.testing.assert_allclose(outs[0], outs[1], rtol=1e-9, atol=1e-12 * scale)
