@@ -94,3 +94,29 @@ def test_wireframe_marks_edges_but_keeps_faces():
     dark = covered & np.all(img == 0, axis=2)
     assert 0.02 < dark.sum() / covered.sum() < 0.4  # the border and the diagonal
     assert np.all(img[covered & ~dark] == 1.0)
+
+
+def test_render_of_a_baked_stage_writes_exr_radiance_and_png(tmp_path):
+    from radiosity_usd import Settings, bake
+    from radiosity_usd.io.images import read_image
+    from radiosity_usd.render import render
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    baked = tmp_path / "b.usda"
+    bake(root / "samples" / "furnace_box.usda", baked, Settings(max_edge=0.25, tolerance=1e-6))
+    # from inside the furnace every visible surface has radiance L = 2
+    from pxr import Gf, Usd, UsdGeom
+
+    stage = Usd.Stage.Open(str(baked))
+    cam = UsdGeom.Camera.Define(stage, "/Cam")
+    cam.AddTranslateOp().Set(Gf.Vec3d(0.0, 0.0, 0.0))  # the box spans -0.5..0.5
+    cam.CreateClippingRangeAttr(Gf.Vec2f(0.01, 10))
+    stage.GetRootLayer().Save()
+    res = render(baked, tmp_path / "in.exr", camera="/Cam", width=48, height=48)
+    img = read_image(tmp_path / "in.exr")
+    assert res.covered.all()
+    np.testing.assert_allclose(img[..., :3], 2.0, rtol=6e-3)
+    r2 = render(baked, tmp_path / "in.png", camera="/Cam", width=48, height=48)
+    png = read_image(tmp_path / "in.png")
+    assert png.shape == (48, 48, 3) and r2.exposure == pytest.approx(0.5, rel=6e-3)

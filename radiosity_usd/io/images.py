@@ -7,7 +7,10 @@ top.  The colour scale runs from blue (lowest) to white (highest) as in thesis
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import secrets
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +57,37 @@ def _check_dir(path: Path) -> None:
         raise OutputError(f"{path}: directory {path.parent} does not exist; create it first")
 
 
+@contextlib.contextmanager
+def _atomic(path: Path):
+    """Yield a temporary file name beside ``path`` (same extension); on success it
+    replaces ``path``, on failure it is removed: never a half-written image."""
+    tmp = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.tmp{path.suffix}")
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+
+
+def write_rgb8_png(path, pixels: np.ndarray) -> None:
+    """Write display-encoded (h, w, 3) uint8 pixels as a PNG."""
+    path = Path(path)
+    _check_dir(path)
+    arr = np.ascontiguousarray(pixels, dtype=np.uint8)
+    if arr.ndim != 3 or arr.shape[2] != 3:
+        raise ValueError(f"write_rgb8_png wants (h, w, 3) pixels, got {arr.shape}")
+    h, w, _ = arr.shape
+    with _atomic(path) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None or not out.open(str(tmp), oiio.ImageSpec(w, h, 3, oiio.UINT8)):
+            raise OutputError(f"{path}: cannot write PNG ({oiio.geterror()})")
+        ok = out.write_image(arr)
+        out.close()
+        if not ok:
+            raise OutputError(f"{path}: writing PNG failed ({oiio.geterror()})")
+
+
 def write_exr(path, data: np.ndarray, channels: list[str] | None = None, metadata: dict | None = None) -> None:
     """Write float data (h, w) or (h, w, c) as a 32-bit float EXR (raw values, NaN kept)."""
     path = Path(path)
@@ -72,13 +106,14 @@ def write_exr(path, data: np.ndarray, channels: list[str] | None = None, metadat
     for k, v in (metadata or {}).items():
         spec.attribute(str(k), str(v))
     spec.attribute("compression", "zip")
-    out = oiio.ImageOutput.create(str(path))
-    if out is None or not out.open(str(path), spec):
-        raise OutputError(f"{path}: cannot write EXR ({oiio.geterror()})")
-    ok = out.write_image(np.ascontiguousarray(arr))
-    out.close()
-    if not ok:
-        raise OutputError(f"{path}: writing EXR failed ({oiio.geterror()})")
+    with _atomic(path) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None or not out.open(str(tmp), spec):
+            raise OutputError(f"{path}: cannot write EXR ({oiio.geterror()})")
+        ok = out.write_image(np.ascontiguousarray(arr))
+        out.close()
+        if not ok:
+            raise OutputError(f"{path}: writing EXR failed ({oiio.geterror()})")
 
 
 def read_image(path) -> np.ndarray:
@@ -176,6 +211,7 @@ def write_png(path, data: np.ndarray, lo: float | None = None, hi: float | None 
         buf = oiio.ImageBuf(np.ascontiguousarray(img2.astype(np.float32)))
     if title:
         buf.specmod().attribute("ImageDescription", title)
-    if not buf.write(str(path), oiio.UINT8):
-        raise OutputError(f"{path}: cannot write PNG ({buf.geterror()})")
+    with _atomic(path) as tmp:
+        if not buf.write(str(tmp), oiio.UINT8):
+            raise OutputError(f"{path}: cannot write PNG ({buf.geterror()})")
     return {"lo": lo, "hi": hi, "log": log, "ticks": tick_vals, "font": rendered}

@@ -16,6 +16,9 @@ import numpy as np
 
 from ._jit import njit
 
+#: barycentric slack of the coverage test (dimensionless)
+EDGE_SLACK = 1e-9
+
 
 @njit
 def _clip_near(c, col, out_c, out_col):
@@ -61,7 +64,9 @@ def _fill(sx, sy, iw, col, a, b, c, image, depth):
             w0 = ((sx[b] - px) * (sy[c] - py) - (sx[c] - px) * (sy[b] - py)) * inv
             w1 = ((sx[c] - px) * (sy[a] - py) - (sx[a] - px) * (sy[c] - py)) * inv
             w2 = 1.0 - w0 - w1
-            if w0 < 0.0 or w1 < 0.0 or w2 < 0.0:
+            # a little slack so a pixel centre exactly on a shared edge or vertex is
+            # covered by at least one of the triangles despite rounding
+            if w0 < -EDGE_SLACK or w1 < -EDGE_SLACK or w2 < -EDGE_SLACK:
                 continue
             q = w0 * iw[a] + w1 * iw[b] + w2 * iw[c]  # 1/w, linear in screen space
             if q <= depth[y, x]:
