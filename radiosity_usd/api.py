@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import time
 from dataclasses import asdict, dataclass
@@ -23,9 +24,27 @@ class BakeResult:
     stats: dict
 
 
-def mesh_bakes(scene: Scene, solution: Solution) -> list:
+#: display exposure maps this percentile of the non-emitting vertices' luminance to 1
+DISPLAY_PERCENTILE = 99.0
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
+
+def display_exposure(solution: Solution) -> float:
+    """Scale factor from radiance to the display-ready displayColor (see DISPLAY_PERCENTILE)."""
+    m = solution.mesh
+    sel = m.vertex_receiver & np.all(m.vertex_emission == 0, axis=1)
+    lum = solution.radiance[sel] @ LUMINANCE
+    lum = lum[lum > 0]
+    if lum.size == 0:
+        return 1.0
+    top = float(np.percentile(lum, DISPLAY_PERCENTILE))
+    return 1.0 / top if top > 0 else 1.0
+
+
+def mesh_bakes(scene: Scene, solution: Solution, exposure: float = 1.0) -> list:
     """Per baked mesh: its refined points (local, stage units), triangles in the
-    authored orientation, and vertex radiance."""
+    authored orientation, vertex radiance, and the display copy
+    ``clip(exposure * radiance, 0, 1)``."""
     from .io.usd_writer import MeshBake
 
     mesh = solution.mesh
@@ -59,7 +78,7 @@ def mesh_bakes(scene: Scene, solution: Solution) -> list:
                 face_vertex_counts=np.full(elems.size, 3, np.int32),
                 face_vertex_indices=np.ascontiguousarray(tri.reshape(-1).astype(np.int32)),
                 radiance=np.ascontiguousarray(rad),
-                display_color=np.ascontiguousarray(rad),
+                display_color=np.ascontiguousarray(np.clip(rad * exposure, 0.0, 1.0)),
                 face_parent=scene.face_source_index[mesh.element_face[elems]].astype(np.int64),
                 # a double-sided mesh is written as two single-sided layers, one per side
                 double_sided=False if two_layers else None,
@@ -91,6 +110,8 @@ def _plain(d: dict) -> dict:
             out[k] = int(v)
         elif isinstance(v, (float, np.floating)):
             out[k] = float(v)
+        elif isinstance(v, (list, tuple)):
+            out[k] = [_plain({"x": x})["x"] for x in v if x is not None]
         else:
             out[k] = str(v)
     return out
@@ -110,6 +131,7 @@ def bake(
 
     The input is never modified; the output is written atomically.
     """
+    from .io.provenance import input_layers
     from .io.usd_reader import read_stage
     from .io.usd_writer import write_bake
 
@@ -126,16 +148,30 @@ def bake(
         )
     solution = solve(scene, settings, progress=progress)
     t_solve = time.perf_counter()
-    meshes = mesh_bakes(scene, solution)
+    exposure = display_exposure(solution)
+    meshes = mesh_bakes(scene, solution, exposure)
     stats = dict(solution.stats)
     stats.update(time_read_s=t_read - t0, time_solve_s=t_solve - t_read, meshes=len(meshes))
+    layers = input_layers(input_path)
+    settings_dict = _plain(asdict(solution.settings))
     layer_data = {
         "radiosity_usd": _plain(
             {
                 "version": __version__,
-                "input": {"path": os.path.abspath(input_path), "sha256": file_sha256(input_path)},
+                "input": {
+                    "path": os.path.abspath(input_path),
+                    "sha256": file_sha256(input_path),
+                    "layer_paths": [d["path"] for d in layers],
+                    "layer_sha256": [d["sha256"] for d in layers],
+                },
+                "settings_sha256": hashlib.sha256(json.dumps(settings_dict, sort_keys=True).encode()).hexdigest(),
+                "display": {
+                    "exposure": exposure,
+                    "rule": f"displayColor = clip(exposure * radiance, 0, 1); exposure puts the "
+                    f"{DISPLAY_PERCENTILE:g}th percentile of non-emitting vertex luminance at 1",
+                },
                 "time_code": "default" if time_code is None else float(time_code),
-                "settings": asdict(solution.settings),
+                "settings": settings_dict,
                 "stats": stats,
                 "units": {"radiance": "W sr^-1 m^-2", "metersPerUnit": scene.meters_per_unit},
             }

@@ -17,6 +17,11 @@ from . import __version__
 from .errors import RadiosityError
 
 
+from . import cli_check, cli_render  # noqa: E402  (parsers only; their work is imported lazily)
+
+_SUBCOMMANDS = {"check": cli_check, "render": cli_render}
+
+
 def _positive(text: str) -> float:
     v = float(text)
     if not v > 0:
@@ -44,6 +49,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the summary as JSON")
     b.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     b.add_argument("-v", "--verbose", action="store_true", help="print warnings and per-shot progress")
+    for module in _SUBCOMMANDS.values():
+        module.add_parser(sub)
     return p
 
 
@@ -98,6 +105,7 @@ def main(argv=None) -> int:
     try:
         if args.command == "bake":
             return _cmd_bake(args)
+        return _SUBCOMMANDS[args.command].run(args)
     except RadiosityError as e:
         print(f"radiosity-usd: error: {e}", file=sys.stderr)
         return 1

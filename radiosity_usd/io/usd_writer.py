@@ -90,6 +90,7 @@ blamed on the output.
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 import os
 import secrets
@@ -97,9 +98,11 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from pxr import Sdf, Tf, Usd, UsdGeom, UsdValidation, Vt
+from pxr import Gf, Sdf, Tf, Usd, UsdGeom, UsdShade, UsdValidation, Vt
 
 from ..errors import OutputError, SceneError
+
+_log = logging.getLogger("radiosity_usd")
 
 #: name of the raw outgoing radiance primvar (W sr^-1 m^-2, linear, per vertex)
 RADIANCE_PRIMVAR = "primvars:radiosity:radiance"
@@ -184,6 +187,7 @@ def write_bake(
     *,
     custom_layer_data: dict,
     flatten: bool = False,
+    variant_set: bool = True,
 ) -> None:
     """Write ``meshes`` as a layer over ``input_path`` (or flattened) to ``output_path``.
 
@@ -209,6 +213,8 @@ def write_bake(
             raise OutputError(f"{bake.prim_path}: baked twice; give each mesh occurrence one MeshBake")
         seen.add(bake.prim_path)
         _author_mesh(layer, stage, bake)
+    if variant_set and meshes:
+        _author_bake_variants(layer, stage, meshes)
 
     if flatten:
         composed = Usd.Stage.Open(layer, load=Usd.Stage.LoadAll)
@@ -216,6 +222,88 @@ def write_bake(
     else:
         result = layer
     _export_atomically(result, output_abs, ext)
+
+
+#: the variant set that switches between the baked light and the user's materials
+BAKE_VARIANT_SET = "radiosityBake"
+BAKE_VARIANTS = ("baked", "original")
+#: name of the scope, inside the ``baked`` variant, that holds the unlit material
+UNLIT_SCOPE = "RadiosityBake"
+
+
+def _author_bake_variants(layer: Sdf.Layer, stage: Usd.Stage, meshes: list[MeshBake]) -> None:
+    """A ``radiosityBake`` variant set on the default prim (or on each baked mesh's
+    root prim when it is not under the default prim).
+
+    ``baked`` (selected) binds every baked mesh, and its material-bind GeomSubsets,
+    to an unlit ``UsdPreviewSurface``: diffuse and specular 0, ``emissiveColor``
+    read from ``primvars:displayColor`` by a ``UsdPrimvarReader_float3``, so Storm
+    shows the baked light whatever lights are on.  ``original`` is empty: the
+    user's own bindings (and lights) apply.  The baked geometry and primvars are
+    outside the variants, so both variants show the refined meshes.
+    """
+    default = stage.GetDefaultPrim()
+    groups: dict = {}
+    for bake in meshes:
+        p = Sdf.Path(bake.prim_path)
+        root = default.GetPath() if default and p.HasPrefix(default.GetPath()) else p.GetPrefixes()[0]
+        groups.setdefault(root, []).append(bake)
+    T = Sdf.ValueTypeNames
+    for root, bakes in groups.items():
+        root_spec = Sdf.CreatePrimInLayer(layer, root)
+        if BAKE_VARIANT_SET not in root_spec.variantSetNameList.prependedItems:
+            root_spec.variantSetNameList.prependedItems.append(BAKE_VARIANT_SET)
+        root_spec.variantSelections[BAKE_VARIANT_SET] = BAKE_VARIANTS[0]
+        Sdf.CreatePrimInLayer(layer, root.AppendVariantSelection(BAKE_VARIANT_SET, BAKE_VARIANTS[1]))
+        vroot = root.AppendVariantSelection(BAKE_VARIANT_SET, BAKE_VARIANTS[0])
+        scope_name = UNLIT_SCOPE
+        k = 1
+        root_prim = stage.GetPrimAtPath(root)
+        while root_prim and root_prim.GetChild(scope_name):
+            scope_name = f"{UNLIT_SCOPE}_{k}"
+            k += 1
+        scope = _def(layer, vroot.AppendChild(scope_name), "Scope")
+        mat_v = scope.path.AppendChild("UnlitMaterial")
+        mat = _def(layer, mat_v, "Material")
+        surf = _def(layer, mat_v.AppendChild("Surface"), "Shader")
+        reader = _def(layer, mat_v.AppendChild("DisplayColorReader"), "Shader")
+        _set(surf, "info:id", T.Token, "UsdPreviewSurface", variability=Sdf.VariabilityUniform)
+        _set(surf, "inputs:diffuseColor", T.Color3f, Gf.Vec3f(0, 0, 0))
+        _set(surf, "inputs:useSpecularWorkflow", T.Int, 1)
+        _set(surf, "inputs:specularColor", T.Color3f, Gf.Vec3f(0, 0, 0))
+        _set(surf, "inputs:roughness", T.Float, 1.0)
+        emissive = _set(surf, "inputs:emissiveColor", T.Color3f, Gf.Vec3f(0, 0, 0))
+        surf_out = Sdf.AttributeSpec(surf, "outputs:surface", T.Token)
+        _set(reader, "info:id", T.Token, "UsdPrimvarReader_float3", variability=Sdf.VariabilityUniform)
+        _set(reader, "inputs:varname", T.String, "displayColor")
+        _set(reader, "inputs:fallback", T.Float3, Gf.Vec3f(0, 0, 0))
+        Sdf.AttributeSpec(reader, "outputs:result", T.Float3)
+        composed_mat = root.AppendChild(scope_name).AppendChild("UnlitMaterial")
+        emissive.connectionPathList.explicitItems.append(
+            composed_mat.AppendChild("DisplayColorReader").AppendProperty("outputs:result"))
+        mat_out = Sdf.AttributeSpec(mat, "outputs:surface", T.Token)
+        mat_out.connectionPathList.explicitItems.append(composed_mat.AppendChild("Surface").AppendProperty("outputs:surface"))
+        del surf_out
+        # Variant opinions are weaker than the input's local ones (it is a sublayer of this
+        # layer's stack), so per-mesh bindings in the variant would lose to the meshes' own
+        # bindings.  One binding on the root, strongerThanDescendants, wins over every
+        # descendant binding (GeomSubsets included) and is the root's only binding opinion
+        # unless the input binds the root itself.
+        spec = Sdf.CreatePrimInLayer(layer, vroot)
+        spec.SetInfo("apiSchemas", Sdf.TokenListOp.Create(prependedItems=["MaterialBindingAPI"]))
+        rel = Sdf.RelationshipSpec(spec, "material:binding", custom=False)
+        rel.targetPathList.explicitItems.append(composed_mat)
+        rel.SetInfo("bindMaterialAs", UsdShade.Tokens.strongerThanDescendants)
+        if root_prim and root_prim.HasRelationship("material:binding") and \
+                root_prim.GetRelationship("material:binding").HasAuthoredTargets():
+            _log.warning("%s binds a material itself; the %s=baked variant cannot override it", root, BAKE_VARIANT_SET)
+
+
+def _def(layer: Sdf.Layer, path: Sdf.Path, type_name: str) -> Sdf.PrimSpec:
+    spec = Sdf.CreatePrimInLayer(layer, path)
+    spec.specifier = Sdf.SpecifierDef
+    spec.typeName = type_name
+    return spec
 
 
 def _check_paths(input_path, output_path) -> tuple[str, str, str]:
