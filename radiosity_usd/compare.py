@@ -129,7 +129,8 @@ def write_error_map(baked, comparison: Comparison, output, *, camera: str | None
     aspect = width / height
     view, proj = auto_camera(meshes.points, meshes.up_axis, aspect) if cam == "auto" else camera_matrices(stage, cam, aspect)
     cols = np.stack([np.nan_to_num(err, nan=-1.0)] * 3, axis=1)
-    img, covered, _ = render_arrays(meshes.points, meshes.triangles, cols, view, proj, width, height)
+    img, covered, _ = render_arrays(meshes.points, meshes.triangles, cols, view, proj, width, height,
+                                    cull=~meshes.double_sided)
     values = np.where(covered & (img[..., 0] >= 0), img[..., 0], np.nan)
     out = Path(os.fspath(output))
     if out.suffix.lower() == ".exr":

@@ -37,9 +37,11 @@ class RenderResult:
 
 
 def render_arrays(points, triangles, colors, view, projection, width, height, *, wireframe=False,
-                  wire_color=(0.0, 0.0, 0.0)) -> tuple[np.ndarray, np.ndarray, int]:
+                  wire_color=(0.0, 0.0, 0.0), cull=None) -> tuple[np.ndarray, np.ndarray, int]:
     """Rasterize world ``points`` (N, 3) with vertex ``colors`` (N, 3) through
-    row-vector ``view`` and ``projection`` matrices into an (H, W, 3) image."""
+    row-vector ``view`` and ``projection`` matrices into an (H, W, 3) image.
+    ``cull`` (T,) bool: triangles drawn from their front (right-hand rule) only;
+    default: every triangle is drawn from both sides."""
     if width < 1 or height < 1:
         raise ValueError("image size must be at least 1 x 1")
     P = np.c_[np.asarray(points, np.float64), np.ones(len(points))]
@@ -47,10 +49,11 @@ def render_arrays(points, triangles, colors, view, projection, width, height, *,
     image = np.zeros((height, width, 3))
     depth = np.zeros((height, width))
     tris = np.ascontiguousarray(triangles, dtype=np.int32)
-    n = rasterize(clip, tris, np.ascontiguousarray(colors, dtype=np.float64), image, depth)
+    cull = np.zeros(tris.shape[0], np.bool_) if cull is None else np.ascontiguousarray(cull, dtype=np.bool_)
+    n = rasterize(clip, tris, np.ascontiguousarray(colors, dtype=np.float64), cull, image, depth)
     covered = depth > 0
     if wireframe:
-        draw_wireframe(clip, tris, np.asarray(wire_color, np.float64), 1e-4, image, depth)
+        draw_wireframe(clip, tris, cull, np.asarray(wire_color, np.float64), 1e-4, image, depth)
     return image, covered, int(n)
 
 
@@ -98,7 +101,8 @@ def render(baked, output, *, camera: str | None = None, width: int = 640, height
     else:
         view, proj = camera_matrices(stage, cam, aspect, time)
     image, covered, n = render_arrays(
-        meshes.points, meshes.triangles, meshes.colors, view, proj, width, height, wireframe=wireframe
+        meshes.points, meshes.triangles, meshes.colors, view, proj, width, height, wireframe=wireframe,
+        cull=~meshes.double_sided,
     )
     exp = auto_exposure(image, covered) if exposure is None else float(exposure)
     if not (exp > 0 and math.isfinite(exp)):

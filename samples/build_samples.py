@@ -17,7 +17,7 @@ import pathlib
 import shutil
 import sys
 
-from radiosity_usd.io import samples
+from radiosity_usd.io import samples, shadow_scenes
 
 HERE = pathlib.Path(__file__).resolve().parent
 
@@ -29,6 +29,8 @@ SAMPLES = {
     # a 24 x 24 receiver grid (0.125 steps) has vertices on the edges of the
     # blocker's umbra and of the emitter, so per-vertex results show the shadow
     "emitter_blocker.usda": (samples.emitter_with_blocker, {"receiver_divisions": 24}),
+    "box_under_light.usda": (shadow_scenes.box_under_light, {}),
+    "chair_under_light.usda": (shadow_scenes.chair_under_light, {}),
 }
 
 

@@ -120,3 +120,13 @@ def test_render_of_a_baked_stage_writes_exr_radiance_and_png(tmp_path):
     r2 = render(baked, tmp_path / "in.png", camera="/Cam", width=48, height=48)
     png = read_image(tmp_path / "in.png")
     assert png.shape == (48, 48, 3) and r2.exposure == pytest.approx(0.5, rel=6e-3)
+
+
+def test_single_sided_triangles_are_culled_from_behind():
+    view, proj = look_at_z()
+    col = np.ones((4, 3))
+    cull = np.ones(2, bool)
+    _, front, _ = render_arrays(QUAD, QUAD_TRIS, col, view, proj, 32, 32, cull=cull)
+    _, back, _ = render_arrays(QUAD, QUAD_TRIS[:, ::-1], col, view, proj, 32, 32, cull=cull)
+    _, both, _ = render_arrays(QUAD, QUAD_TRIS[:, ::-1], col, view, proj, 32, 32)
+    assert front.sum() > 100 and back.sum() == 0 and both.sum() == front.sum()

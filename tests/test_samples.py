@@ -21,7 +21,8 @@ from radiosity_usd.errors import OutputError, SchemaError
 from radiosity_usd.io import samples
 
 SAMPLES_DIR = pathlib.Path(__file__).resolve().parents[1] / "samples"
-SAMPLE_FILES = ("cornell_box.usda", "furnace_box.usda", "parallel_squares.usda", "emitter_blocker.usda")
+SAMPLE_FILES = ("cornell_box.usda", "furnace_box.usda", "parallel_squares.usda", "emitter_blocker.usda",
+                "box_under_light.usda", "chair_under_light.usda")
 CORNELL_DATA = json.loads((SAMPLES_DIR / "cornell_box_data.json").read_text())
 
 
@@ -488,3 +489,24 @@ def test_analytic_references_accept_nd_input():
     assert samples.parallel_squares_irradiance(pts).shape == (2, 3, 3)
     assert samples.emitter_with_blocker_irradiance(pts).shape == (2, 3, 3)
     np.testing.assert_allclose(samples.furnace_box_radiosity(reflectance=0.5, emission=1.0), 2 * math.pi)
+
+
+# ---------------------------------------------------------------- thesis §5.6 scenes
+
+def test_shadow_scenes_have_the_thesis_polygon_counts_and_face_the_light():
+    from radiosity_usd.io.usd_reader import read_stage
+    from radiosity_usd.meshing import face_normals
+
+    for name, n_faces in (("box_under_light.usda", 90), ("chair_under_light.usda", 43)):
+        scene = read_stage(SAMPLES_DIR / name)
+        assert scene.n_faces == n_faces, name
+        n = face_normals(scene)
+        emit = np.any(scene.face_emission > 0, axis=1)
+        assert emit.sum() == 1 and np.allclose(n[emit], [0, 0, -1])
+        # every non-emitting face that lies below the light and looks up sees it in front
+        light_c = scene.points[scene.face_vertices[scene.face_offsets[np.argmax(emit)]:scene.face_offsets[np.argmax(emit) + 1]]].mean(axis=0)
+        for f in np.nonzero(~emit)[0]:
+            idx = scene.face_vertices[scene.face_offsets[f]:scene.face_offsets[f + 1]]
+            c = scene.points[idx].mean(axis=0)
+            if n[f][2] > 0.5:  # floors and tops face up, toward the light
+                assert np.dot(light_c - c, n[f]) > 0, (name, f)

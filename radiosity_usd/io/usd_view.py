@@ -24,6 +24,7 @@ class ViewMeshes:
     points: np.ndarray  # (N, 3) world, stage units
     triangles: np.ndarray  # (T, 3) int32
     colors: np.ndarray  # (N, 3) linear radiance (or displayColor when no radiance primvar)
+    double_sided: np.ndarray  # (T,) bool; triangles are wound so the right-hand rule gives the front
     up_axis: str
     meters_per_unit: float
     mesh_count: int
@@ -47,7 +48,7 @@ def read_view_meshes(stage: Usd.Stage, time: float | None = None, *, primvar: st
     """Every visible, renderable mesh with a vertex-interpolated ``primvar`` (or
     ``displayColor``), triangulated by fans (baked meshes are triangles already)."""
     tc = Usd.TimeCode.Default() if time is None else Usd.TimeCode(time)
-    pts, tris, cols, ranges = [], [], [], []
+    pts, tris, cols, ranges, sides = [], [], [], [], []
     base = 0
     count = 0
     it = iter(Usd.PrimRange(stage.GetPseudoRoot(), Usd.TraverseInstanceProxies(Usd.PrimDefaultPredicate)))
@@ -92,6 +93,11 @@ def read_view_meshes(stage: Usd.Stage, time: float | None = None, *, primvar: st
         if not fan:
             continue
         t = np.concatenate(fan)
+        # the front by USD's rules: orientation, and a mirroring transform flips it back
+        flip = (mesh.GetOrientationAttr().Get(tc) == UsdGeom.Tokens.leftHanded) != (np.linalg.det(M[:3, :3]) < 0)
+        if flip:
+            t = t[:, ::-1]
+        sides.append(np.full(t.shape[0], bool(mesh.GetDoubleSidedAttr().Get(tc))))
         pts.append(w[:, :3])
         cols.append(col)
         tris.append(t + base)
@@ -104,6 +110,7 @@ def read_view_meshes(stage: Usd.Stage, time: float | None = None, *, primvar: st
         points=np.ascontiguousarray(np.concatenate(pts)),
         triangles=np.ascontiguousarray(np.concatenate(tris).astype(np.int32)),
         colors=np.ascontiguousarray(np.concatenate(cols)),
+        double_sided=np.concatenate(sides),
         up_axis=str(UsdGeom.GetStageUpAxis(stage)),
         meters_per_unit=float(UsdGeom.GetStageMetersPerUnit(stage)),
         mesh_count=count,

@@ -80,9 +80,12 @@ def _fill(sx, sy, iw, col, a, b, c, image, depth):
 
 
 @njit
-def rasterize(clip, tris, colors, image, depth):
+def rasterize(clip, tris, colors, cull, image, depth):
     """Draw triangles ``tris`` (T, 3) of clip-space vertices ``clip`` (N, 4) with vertex
-    ``colors`` (N, 3) into ``image`` (H, W, 3) and ``depth`` (H, W); returns triangles drawn."""
+    ``colors`` (N, 3) into ``image`` (H, W, 3) and ``depth`` (H, W); returns triangles drawn.
+
+    ``cull[t]`` drops triangle t when it is seen from its back (its right-hand-rule
+    normal points away from the camera): single-sided surfaces, as viewers draw them."""
     H, W = depth.shape
     c = np.empty((3, 4))
     col = np.empty((3, 3))
@@ -113,6 +116,11 @@ def rasterize(clip, tris, colors, image, depth):
             sy[i] = (1.0 - cc[i, 1] * iw[i]) * 0.5 * H
         if not ok:
             continue
+        if cull[t]:
+            # counter-clockwise in NDC (front) is clockwise on screen, whose y points down
+            a2 = (sx[1] - sx[0]) * (sy[2] - sy[0]) - (sx[2] - sx[0]) * (sy[1] - sy[0])
+            if a2 >= 0.0:
+                continue
         _fill(sx, sy, iw, ccol, 0, 1, 2, image, depth)
         if n == 4:
             _fill(sx, sy, iw, ccol, 0, 2, 3, image, depth)
@@ -121,11 +129,25 @@ def rasterize(clip, tris, colors, image, depth):
 
 
 @njit
-def draw_wireframe(clip, tris, color, bias, image, depth):
+def draw_wireframe(clip, tris, cull, color, bias, image, depth):
     """Overlay every triangle edge as a 1-pixel line, kept where it is not behind
-    the surface by more than ``bias`` (relative, in 1/w)."""
+    the surface by more than ``bias`` (relative, in 1/w); triangles culled by
+    :func:`rasterize` (``cull`` and seen from behind) draw no edges."""
     H, W = depth.shape
     for t in range(tris.shape[0]):
+        if cull[t]:
+            ok = True
+            sx = np.empty(3)
+            sy = np.empty(3)
+            for i in range(3):
+                w = clip[tris[t, i], 3]
+                if w <= 1e-12:
+                    ok = False
+                    break
+                sx[i] = clip[tris[t, i], 0] / w
+                sy[i] = -clip[tris[t, i], 1] / w
+            if ok and (sx[1] - sx[0]) * (sy[2] - sy[0]) - (sx[2] - sx[0]) * (sy[1] - sy[0]) >= 0.0:
+                continue
         for e in range(3):
             a = tris[t, e]
             b = tris[t, (e + 1) % 3]
