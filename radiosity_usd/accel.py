@@ -413,3 +413,29 @@ def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 8,
                     candidates=candidates, leaf_size=int(leaf_size),
                     n_dropped=int(n_tri - valid.sum())),
     )
+
+
+def hemicube_item_buffer(centre, normal, resolution, near, tree: BSPTree, triangle_face):
+    """The hemicube of one point: ``(ids, depth, cons_z, cons_f)``.
+
+    centre : (3,) the eye (a subsource's centroid), length units.
+    normal : (3,) unit, the top face's view direction.
+    resolution : even pixel count along a face's edge; near : near-plane depth.
+    tree, triangle_face : the occluders (the BSP's triangles) and their face ids.
+    See :func:`radiosity_usd.kernels.hemicube.render_hemicubes` for the arrays
+    (here without the leading hemicube axis).
+    """
+    from .kernels.hemicube import render_hemicubes
+
+    R = int(resolution)
+    if R < 2 or R % 2:
+        raise ValueError(f"resolution must be even, got {resolution}")
+    ids = np.empty((1, 5, R, R), np.int32)
+    depth = np.empty((1, 5, R, R))
+    cons_z = np.empty((1, 5, R, R, 2))
+    cons_f = np.empty((1, 5, R, R, 2), np.int32)
+    c = np.ascontiguousarray(np.asarray(centre, np.float64).reshape(1, 3))
+    n = np.ascontiguousarray(np.asarray(normal, np.float64).reshape(1, 3))
+    render_hemicubes(c, n, R, float(near), tree.v0, tree.e1, tree.e2,
+                     np.ascontiguousarray(triangle_face, dtype=np.int32), ids, depth, cons_z, cons_f)
+    return ids[0], depth[0], cons_z[0], cons_f[0]

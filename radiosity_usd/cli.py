@@ -44,6 +44,11 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--max-subsource-edge", type=_positive, help="longest subsource edge in metres (default 4 x max edge)")
     b.add_argument("--near-distance", type=_positive, default=1.0, help="normalised distance below which subsources are split per receiver (default 1.0)")
     b.add_argument("--crease-angle", type=float, default=20.0, help="degrees; vertices split where faces meet more sharply (default 20)")
+    b.add_argument("--visibility", choices=("rays", "hemicube+rays", "auto"), default="rays",
+                   help="visibility test: a BSP ray per pair, the hemicube pre-test with rays where it is "
+                        "ambiguous, or per shot whichever is predicted cheaper (default rays)")
+    b.add_argument("--hemicube-resolution", type=int, default=128,
+                   help="pixels along a hemicube face's edge, even, >= 8 (default 128)")
     b.add_argument("--time", type=float, default=None, help="time code to read the stage at (default: the default time)")
     b.add_argument("--clamp-reflectance", action="store_true", help="clamp reflectance >= 1 to 0.999 instead of failing")
     b.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -66,6 +71,8 @@ def _cmd_bake(args) -> int:
         max_subsource_edge=args.max_subsource_edge,
         near_distance=args.near_distance,
         crease_angle=args.crease_angle,
+        visibility=args.visibility,
+        hemicube_resolution=args.hemicube_resolution,
     )
     progress = None
     if args.verbose:

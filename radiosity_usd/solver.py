@@ -29,9 +29,21 @@ import numpy as np
 
 from .accel import BSPTree, build_bsp
 from .errors import SolverError
-from .kernels.shoot import gather_to_elements, node_unshot, select_subsources, shoot
+from .kernels.hemicube import hemicube_frame, render_hemicubes
+from .kernels.shoot import count_front, gather_to_elements, node_unshot, select_subsources, shoot, shoot_hemicubes
 from .meshing import LUMINANCE, ReceiverMesh, build_receiver_mesh
 from .scene import FACE_KIND_SURFACE, Scene
+
+
+#: values of ``Settings.visibility``
+VISIBILITY_METHODS = ("rays", "hemicube+rays", "auto")
+
+#: memory for the hemicubes of one batch (bytes)
+HEMICUBE_BATCH_BYTES = 64 << 20
+
+#: the pre-test never calls a vertex invisible while its own polygon is in a
+#: pixel within this radius of its own (thesis §4.1: the 8 neighbours)
+HEMICUBE_INVISIBLE_RADIUS = 1
 
 
 @dataclass
@@ -55,6 +67,20 @@ class Settings:
     ray_epsilon: float | None = None
     """Ray end-point margin (m); default: 1e-8 x scene diagonal."""
     bsp_seed: int = 0
+    visibility: str = "rays"
+    """How a subsource/vertex pair's visibility is decided (thesis ch. 4):
+    ``"rays"`` one BSP ray per pair; ``"hemicube+rays"`` the §4.1 item-buffer
+    pre-test at each subsource, a ray only where it is ambiguous; ``"auto"``
+    per shot, whichever :func:`visibility_cost` predicts cheaper.  All three
+    classify the same pairs as visible on the test scenes (tests/test_hemicube.py)."""
+    hemicube_resolution: int = 128
+    """Pixels along a hemicube face's edge (even, >= 8)."""
+    hemicube_visible_radius: int = -1
+    """Pre-test rule for "visible": -1 (default) the exact conservative-coverage
+    test (no other face reaches the vertex's pixel nearer than the vertex);
+    r >= 0 the item-buffer rule, the vertex's polygon in every pixel within
+    Chebyshev radius r (0: the thesis' single pixel; 1: with its 8
+    neighbours), which is resolution-dependent (see issue 3)."""
 
     def resolved(self, scene: Scene) -> "Settings":
         s = Settings(**asdict(self))
@@ -71,6 +97,13 @@ class Settings:
                 raise SolverError(f"setting {name} must be a positive length in metres, got {v!r}")
         if not (0 < s.tolerance < 1):
             raise SolverError(f"setting tolerance must lie in (0, 1), got {s.tolerance!r}")
+        if s.visibility not in VISIBILITY_METHODS:
+            raise SolverError(f"setting visibility must be one of {', '.join(VISIBILITY_METHODS)}, got {s.visibility!r}")
+        r = s.hemicube_resolution
+        if not (isinstance(r, int) and r >= 8 and r % 2 == 0 and r <= 8192):
+            raise SolverError(f"setting hemicube_resolution must be an even integer in [8, 8192], got {r!r}")
+        if not (isinstance(s.hemicube_visible_radius, int) and -1 <= s.hemicube_visible_radius <= 4):
+            raise SolverError(f"setting hemicube_visible_radius must be an integer in [-1, 4], got {s.hemicube_visible_radius!r}")
         if s.max_shots < 0:
             raise SolverError(f"setting max_shots must be >= 0, got {s.max_shots!r}")
         return s
@@ -95,6 +128,95 @@ def build_occluders(scene: Scene, seed: int = 0) -> BSPTree:
     return build_bsp(scene.points, np.ascontiguousarray(scene.triangles[surf]), seed=seed)
 
 
+def occluder_faces(scene: Scene) -> np.ndarray:
+    """(T,) int32 scene face of every occluder triangle (rows of :func:`build_occluders`)."""
+    surf = scene.face_kind[scene.triangle_face] == FACE_KIND_SURFACE
+    return np.ascontiguousarray(scene.triangle_face[surf], dtype=np.int32)
+
+
+def _csr(owner, face, n_owner):
+    nf = int(face.max(initial=0)) + 1
+    key = np.unique(owner * nf + face)
+    counts = np.bincount(key // nf, minlength=n_owner)
+    stop = np.cumsum(counts)
+    return stop - counts, stop, (key % nf).astype(np.int32)
+
+
+def vertex_faces(mesh: ReceiverMesh):
+    """The polygons of each vertex in the §4.1 pre-test, two CSR sets
+    ``(start, stop, faces)`` indexed by vertex:
+
+    * own: the scene faces of the vertex's elements (its sample point lies on
+      them): "visible" needs these in every pixel around the vertex;
+    * point: every face touching the vertex's point, also across creases
+      (where it is split into several vertices) and across meshes (refined
+      points at bit-identical positions are one point here): the pixels
+      around a vertex may show any of them, so none may count as an occluder.
+      Not all of them are safe for "visible": a table leg touching the
+      slab's bottom hides the slab's corner vertex.
+    """
+    V = mesh.n_vertices
+    if V == 0:
+        z = np.zeros(0, np.int64)
+        return (z, z, np.zeros(0, np.int32)), (z, z, np.zeros(0, np.int32))
+    ev = mesh.element_vertices.reshape(-1).astype(np.int64)
+    f = np.repeat(mesh.element_face.astype(np.int64), 3)
+    own = _csr(ev, f, V)
+    _, site = np.unique(mesh.ref_points, axis=0, return_inverse=True)
+    site = site.reshape(-1).astype(np.int64)
+    S = int(site.max()) + 1
+    vsite = site[mesh.vertex_point.astype(np.int64)]
+    s0, s1, sf = _csr(vsite[ev], f, S)
+    point = (np.ascontiguousarray(s0[vsite]), np.ascontiguousarray(s1[vsite]), sf)
+    return own, point
+
+
+@dataclass(frozen=True)
+class VisibilityCost:
+    """Constants of :func:`visibility_cost`, seconds on the 2-core development
+    machine (measured with ``benchmarks/visibility.py --calibrate``)."""
+
+    ray_s: float = 1.0e-6
+    """One BSP visibility ray with its form factor (thesis room: 0.9-1.1 us)."""
+    lookup_s: float = 1.0e-7
+    """One pre-test look-up."""
+    pixel_s: float = 1.2e-7
+    """Clearing and filling one hemicube pixel, both buffers (3 R^2 per hemicube;
+    thesis room, R = 128: 7 ms per hemicube)."""
+    triangle_s: float = 5.0e-6
+    """Transforming, clipping and setting up one triangle on the five faces."""
+    hemicube_s: float = 2.0e-4
+    """Fixed cost of one hemicube (kernel launches, reductions)."""
+    ambiguous: float = 0.25
+    """Fraction of pre-tested pairs left ambiguous before any has been measured."""
+
+
+def visibility_cost(n_tests: int, n_subsources: int, n_triangles: int, resolution: int,
+                    ambiguous: float, c: VisibilityCost = VisibilityCost()):
+    """Predicted seconds ``(rays, hemicube+rays)`` of one shot's visibility.
+
+    A shot tests ``n_tests`` (subsource, vertex) pairs (receivers in front of
+    each of its ``n_subsources`` subsources).  Pure rays cost one ray per pair.
+    The hybrid renders one hemicube per subsource (a fixed part, every
+    occluder triangle set up, ``3 R^2`` pixels cleared and filled), looks up
+    every pair, and still casts a ray for the ambiguous fraction:
+
+        rays    = n_tests * ray_s
+        hybrid  = n_subsources * (hemicube_s + n_triangles * triangle_s + 3 R^2 * pixel_s)
+                  + n_tests * (lookup_s + ambiguous * ray_s)
+
+    Pairs that descend into a subsource's children (near receivers) cost the
+    same in both modes and are left out.  So the hybrid pays once its saved
+    rays, ``n_tests (1 - ambiguous) ray_s``, exceed the hemicubes' set-up: on
+    a few hundred vertices it does not (thesis Fig. 4.1: 796 vertices), on
+    thousands it does.
+    """
+    rays = n_tests * c.ray_s
+    hybrid = (n_subsources * (c.hemicube_s + n_triangles * c.triangle_s + 3.0 * resolution * resolution * c.pixel_s)
+              + n_tests * (c.lookup_s + ambiguous * c.ray_s))
+    return rays, hybrid
+
+
 def solve(scene: Scene, settings: Settings | None = None, *, progress=None) -> Solution:
     """Mesh the scene and shoot until the unshot power is below the tolerance.
 
@@ -111,7 +233,8 @@ def solve(scene: Scene, settings: Settings | None = None, *, progress=None) -> S
     t_mesh = time.perf_counter()
     bsp = build_occluders(scene, settings.bsp_seed)
     t_bsp = time.perf_counter()
-    radiosity, stats = shoot_progressive(mesh, bsp, settings, progress=progress)
+    radiosity, stats = shoot_progressive(mesh, bsp, settings, progress=progress,
+                                         occluder_face=occluder_faces(scene))
     t_end = time.perf_counter()
     stats.update(
         time_mesh_s=t_mesh - t0,
@@ -126,10 +249,34 @@ def solve(scene: Scene, settings: Settings | None = None, *, progress=None) -> S
     return Solution(mesh=mesh, radiosity=radiosity, settings=settings, stats=stats)
 
 
-def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, progress=None):
-    """The shooting loop on a ready mesh and BSP tree; returns (radiosity, stats)."""
+def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, progress=None,
+                      occluder_face=None):
+    """The shooting loop on a ready mesh and BSP tree; returns (radiosity, stats).
+
+    ``occluder_face (T,) int32``: scene face of each BSP triangle, needed by the
+    hemicube modes (:func:`occluder_faces`).
+    """
     E = mesh.n_elements
     V = mesh.n_vertices
+    mode = settings.visibility
+    if mode not in VISIBILITY_METHODS:
+        raise SolverError(f"setting visibility must be one of {', '.join(VISIBILITY_METHODS)}, got {mode!r}")
+    if mode != "rays":
+        if occluder_face is None or len(occluder_face) != bsp.v0.shape[0]:
+            raise SolverError("the hemicube pre-test needs the scene face of every occluder triangle "
+                              "(pass occluder_face=occluder_faces(scene))")
+        occluder_face = np.ascontiguousarray(occluder_face, dtype=np.int32)
+        (vf_start, vf_stop, vf_faces), (pf_start, pf_stop, pf_faces) = vertex_faces(mesh)
+        R = int(settings.hemicube_resolution)
+        # hemicubes rendered at once (one parallel region each way), within a memory budget
+        batch = max(1, min(64, HEMICUBE_BATCH_BYTES // (5 * R * R * 36)))
+        hc_ids = np.empty((batch, 5, R, R), np.int32)
+        hc_depth = np.empty((batch, 5, R, R))
+        hc_cz = np.empty((batch, 5, R, R, 2))
+        hc_cf = np.empty((batch, 5, R, R, 2), np.int32)
+        hc_frames = np.empty((batch, 3, 3))
+        acc = np.zeros((V, 3))
+        pretest_counts = np.zeros((V, 3), np.int64)
     unshot = mesh.element_emission.copy()
     received = np.zeros((V, 3))
     d_rad = np.zeros((V, 3))
@@ -140,7 +287,8 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     patch_start = mesh.patch_leaf_start.astype(np.int64)
     elem_power = mesh.element_area * (unshot @ lum)
     emitted = float(elem_power.sum())
-    stats = dict(shots=0, rays=0, subsources=0, emitted_power_w=emitted, residual=0.0, converged=True)
+    stats = dict(shots=0, rays=0, subsources=0, emitted_power_w=emitted, residual=0.0, converged=True,
+                 visibility=mode)
     if E == 0 or emitted <= 0.0:
         stats["residual"] = 0.0
         return mesh.vertex_emission.copy(), stats
@@ -150,7 +298,11 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     shots = 0
     total_rays = 0
     total_subs = 0
+    hc_shots = 0
+    hc_count = np.zeros(3, np.int64)  # pre-test answers so far: ambiguous, invisible, visible
+    n_tri = int(bsp.v0.shape[0])
     residual = 1.0
+    t_vis = 0.0
     while True:
         patch_power = np.add.reduceat(elem_power, patch_start) if patch_start.size else np.zeros(0)
         residual = float(patch_power.sum()) / emitted
@@ -167,15 +319,53 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             mesh.node_child_start, mesh.node_child_count, mesh.node_children,
             lum, max_power, settings.max_subsource_edge, subs,
         )
-        shoot(
-            vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
-            mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
-            mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
-            subs, k, near2, settings.ray_epsilon,
-            bsp.node_plane, bsp.node_front, bsp.node_back, bsp.node_first, bsp.node_count, bsp.node_tris,
-            bsp.v0, bsp.e1, bsp.e2,
-            d_rad, rays,
-        )
+        use_hc = mode == "hemicube+rays"
+        if mode == "auto":
+            n_tests = count_front(vpos, mesh.vertex_receiver, mesh.node_normal, mesh.node_centroid,
+                                  subs, k, settings.ray_epsilon)
+            tested = int(hc_count.sum())
+            amb = hc_count[0] / tested if tested else VisibilityCost.ambiguous
+            c_rays, c_hc = visibility_cost(n_tests, k, n_tri, settings.hemicube_resolution, amb)
+            use_hc = c_hc < c_rays
+        t0 = time.perf_counter()
+        if use_hc:
+            acc[:] = 0.0
+            rays[:] = 0
+            for s0 in range(0, k, batch):
+                s1 = min(k, s0 + batch)
+                sel = subs[s0:s1]
+                cen = np.ascontiguousarray(mesh.node_centroid[sel])
+                nrm = np.ascontiguousarray(mesh.node_normal[sel])
+                m = s1 - s0
+                render_hemicubes(cen, nrm, R, settings.ray_epsilon, bsp.v0, bsp.e1, bsp.e2, occluder_face,
+                                 hc_ids[:m], hc_depth[:m], hc_cz[:m], hc_cf[:m])
+                for h in range(m):
+                    hc_frames[h] = hemicube_frame(*nrm[h])
+                shoot_hemicubes(
+                    vpos, mesh.vertex_normal, mesh.vertex_receiver,
+                    mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
+                    mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
+                    subs, s0, s1, near2, settings.ray_epsilon,
+                    bsp.node_plane, bsp.node_front, bsp.node_back, bsp.node_first, bsp.node_count, bsp.node_tris,
+                    bsp.v0, bsp.e1, bsp.e2,
+                    hc_ids, hc_depth, hc_cz, hc_cf, hc_frames, R, vf_start, vf_stop, vf_faces,
+                    pf_start, pf_stop, pf_faces, settings.hemicube_visible_radius, HEMICUBE_INVISIBLE_RADIUS,
+                    acc, rays, pretest_counts,
+                )
+            np.multiply(mesh.vertex_reflectance, acc, out=d_rad)
+            hc_count = pretest_counts.sum(axis=0)
+            hc_shots += 1
+        else:
+            shoot(
+                vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
+                mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
+                mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
+                subs, k, near2, settings.ray_epsilon,
+                bsp.node_plane, bsp.node_front, bsp.node_back, bsp.node_first, bsp.node_count, bsp.node_tris,
+                bsp.v0, bsp.e1, bsp.e2,
+                d_rad, rays,
+            )
+        t_vis += time.perf_counter() - t0
         l0, l1 = int(mesh.patch_leaf_start[p]), int(mesh.patch_leaf_stop[p])
         unshot[l0:l1] = 0.0
         gather_to_elements(mesh.element_vertices, d_rad, unshot)
@@ -188,5 +378,10 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             progress(shots, float(elem_power.sum()) / emitted)
     if not np.all(np.isfinite(received)) or np.any(received < 0):
         raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
-    stats.update(shots=shots, rays=total_rays, subsources=total_subs, residual=residual)
+    stats.update(shots=shots, rays=total_rays, subsources=total_subs, residual=residual,
+                 time_receive_s=t_vis)
+    if mode != "rays":
+        stats.update(hemicube_shots=hc_shots, pretest_visible=int(hc_count[2]),
+                     pretest_invisible=int(hc_count[1]), pretest_ambiguous=int(hc_count[0]),
+                     hemicube_resolution=int(settings.hemicube_resolution))
     return mesh.vertex_emission + received, stats

@@ -394,3 +394,164 @@ def brute_closest_hit_batch(origins, directions, t_min, t_max, node_tris, v0, e1
         t_out[r] = t
         tri_out[r] = k
     return t_out, tri_out
+
+
+@njit
+def bsp_occluded_counted(ox, oy, oz, dx, dy, dz, t_min, t_max,
+                         node_plane, node_front, node_back, node_first, node_count, node_tris,
+                         v0, e1, e2):
+    """:func:`bsp_occluded` that also counts its ray/triangle tests:
+    ``(occluded, tests)``.  A statistics variant (the benchmark's), the same walk."""
+    if node_plane.shape[0] == 0 or not (t_min < t_max):
+        return False, 0
+    stack_node = carray(_stack_i64(STACK_SIZE), STACK_SIZE)
+    stack_lo = carray(_stack_f64(STACK_SIZE), STACK_SIZE)
+    stack_hi = carray(_stack_f64(STACK_SIZE), STACK_SIZE)
+    sp = 0
+    node = 0
+    ta = t_min
+    tb = t_max
+    tests = 0
+    while True:
+        if node >= 0:
+            front_first, n_lo, n_hi, f_lo, f_hi, c_lo, c_hi = _split_segment(
+                ox, oy, oz, dx, dy, dz, ta, tb, node_plane, node)
+            if c_lo <= c_hi:
+                first = node_first[node]
+                for j in range(first, first + node_count[node]):
+                    tests += 1
+                    t = ray_triangle(ox, oy, oz, dx, dy, dz, v0, e1, e2, node_tris[j])
+                    if t > t_min and t < t_max:
+                        return True, tests
+            if front_first:
+                near = node_front[node]
+                far = node_back[node]
+            else:
+                near = node_back[node]
+                far = node_front[node]
+            if far >= 0 and f_lo <= f_hi:
+                if sp >= STACK_SIZE:
+                    return brute_closest_hit(ox, oy, oz, dx, dy, dz, t_min, t_max, node_tris, v0, e1, e2)[1] >= 0, \
+                        tests + node_tris.shape[0]
+                stack_node[sp] = far
+                stack_lo[sp] = f_lo
+                stack_hi[sp] = f_hi
+                sp += 1
+            if near >= 0 and n_lo <= n_hi:
+                node = near
+                ta = n_lo
+                tb = n_hi
+                continue
+        if sp == 0:
+            return False, tests
+        sp -= 1
+        node = stack_node[sp]
+        ta = stack_lo[sp]
+        tb = stack_hi[sp]
+
+
+@njit
+def bsp_occluded_unpruned_counted(ox, oy, oz, dx, dy, dz, t_min, t_max,
+                                  node_plane, node_front, node_back, node_first, node_count, node_tris,
+                                  v0, e1, e2):
+    """The ordinary front-to-back BSP walk of thesis §4.2 *without* direction
+    pruning (Fig. 4.3): guided by the ray's origin only, it visits the near
+    child, the node's triangles and the far child of every node, until a
+    hit inside the segment.  (Stopping at the first surface met beyond the
+    segment, the thesis' "first intersection at the vertex", needs a strict
+    front-to-back order, which a tree that lists a cut triangle at every node
+    it reaches does not give.)  ``(occluded, tests)``; for the statistics only."""
+    if node_plane.shape[0] == 0 or not (t_min < t_max):
+        return False, 0
+    stack_node = carray(_stack_i64(STACK_SIZE), STACK_SIZE)
+    sp = 0
+    tests = 0
+    # entries: node >= 0 -> subtree; node < 0 -> triangles of node -(node + 1)
+    stack_node[sp] = 0
+    sp += 1
+    while sp > 0:
+        sp -= 1
+        node = stack_node[sp]
+        if node < 0:
+            owner = -node - 1
+            first = node_first[owner]
+            for j in range(first, first + node_count[owner]):
+                tests += 1
+                t = ray_triangle(ox, oy, oz, dx, dy, dz, v0, e1, e2, node_tris[j])
+                if t > t_min and t < t_max:
+                    return True, tests
+            continue
+        side = (node_plane[node, 0] * ox + node_plane[node, 1] * oy + node_plane[node, 2] * oz
+                - node_plane[node, 3])
+        if side >= 0.0:
+            near = node_front[node]
+            far = node_back[node]
+        else:
+            near = node_back[node]
+            far = node_front[node]
+        if sp + 3 > STACK_SIZE:
+            return brute_closest_hit(ox, oy, oz, dx, dy, dz, t_min, t_max, node_tris, v0, e1, e2)[1] >= 0, \
+                tests + node_tris.shape[0]
+        # pushed in reverse order of visit
+        if far >= 0:
+            stack_node[sp] = far
+            sp += 1
+        if node_count[node] > 0:
+            stack_node[sp] = -node - 1
+            sp += 1
+        if near >= 0:
+            stack_node[sp] = near
+            sp += 1
+    return False, tests
+
+
+@pjit
+def bsp_occlusion_stats_batch(origins, targets, eps_len,
+                              node_plane, node_front, node_back, node_first, node_count, node_tris,
+                              v0, e1, e2):
+    """Per segment ``origins[r] -> targets[r]`` (hits at distances above
+    ``eps_len`` from both ends, as in the solver): ``(occluded, tests with
+    pruning, occluded without pruning, tests without pruning)``."""
+    n = origins.shape[0]
+    occ = np.zeros(n, np.bool_)
+    occ_u = np.zeros(n, np.bool_)
+    tests = np.zeros(n, np.int64)
+    tests_u = np.zeros(n, np.int64)
+    for r in prange(n):
+        ox = origins[r, 0]
+        oy = origins[r, 1]
+        oz = origins[r, 2]
+        dx = targets[r, 0] - ox
+        dy = targets[r, 1] - oy
+        dz = targets[r, 2] - oz
+        m = eps_len / np.sqrt(dx * dx + dy * dy + dz * dz)
+        a, k = bsp_occluded_counted(ox, oy, oz, dx, dy, dz, m, 1.0 - m, node_plane, node_front, node_back,
+                                    node_first, node_count, node_tris, v0, e1, e2)
+        b, ku = bsp_occluded_unpruned_counted(ox, oy, oz, dx, dy, dz, m, 1.0 - m, node_plane, node_front,
+                                              node_back, node_first, node_count, node_tris, v0, e1, e2)
+        occ[r] = a
+        tests[r] = k
+        occ_u[r] = b
+        tests_u[r] = ku
+    return occ, tests, occ_u, tests_u
+
+
+@pjit
+def bsp_occluded_segments(origins, targets, eps_len,
+                          node_plane, node_front, node_back, node_first, node_count, node_tris,
+                          v0, e1, e2):
+    """``(R,) bool``, the solver's query on a batch: segment ``origins[r] ->
+    targets[r]`` blocked at distances above ``eps_len`` from both ends."""
+    n = origins.shape[0]
+    out = np.zeros(n, np.bool_)
+    for r in prange(n):
+        ox = origins[r, 0]
+        oy = origins[r, 1]
+        oz = origins[r, 2]
+        dx = targets[r, 0] - ox
+        dy = targets[r, 1] - oy
+        dz = targets[r, 2] - oz
+        m = eps_len / np.sqrt(dx * dx + dy * dy + dz * dz)
+        out[r] = bsp_occluded(ox, oy, oz, dx, dy, dz, m, 1.0 - m,
+                              node_plane, node_front, node_back, node_first, node_count, node_tris, v0, e1, e2)
+    return out
