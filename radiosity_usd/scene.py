@@ -14,7 +14,12 @@ Conventions (see DESIGN.md):
   meshes under a mirroring transform, and records that in ``MeshInfo.flip_winding``);
 * ``face_emission`` is emitted radiance ``L_e`` (W sr^-1 m^-2), Lambertian;
   the radiosity of an emitter is ``E = pi * L_e`` (W m^-2);
-* ``face_reflectance`` is the diffuse reflectance rho in ``[0, 1)``.
+* ``face_reflectance`` is the diffuse reflectance rho in ``[0, 1)``;
+* ``face_kind`` says what a face does (``FACE_KIND_*``): a surface occludes,
+  receives, reflects and may emit; a light only emits; an occluder (a mesh under
+  ``radiosity:occluderOnly``) only occludes, with zero reflectance and emission;
+* ``face_max_edge`` / ``face_min_area`` are per-face overrides of the element
+  size (metres / square metres, from ``RadiosityAPI``), NaN where not authored.
 """
 
 from __future__ import annotations
@@ -25,9 +30,14 @@ import numpy as np
 
 from .errors import SceneError
 
-# Faces that come from UsdLux lights (emit only: they neither receive nor occlude).
+#: a mesh face: occludes, receives, reflects, and emits when its emission > 0
 FACE_KIND_SURFACE = 0
+#: a face from a UsdLux light: emits only (neither receives nor occludes)
 FACE_KIND_LIGHT = 1
+#: a face of a ``radiosity:occluderOnly`` mesh: occludes only (neither receives,
+#: reflects nor emits; not baked)
+FACE_KIND_OCCLUDER = 2
+FACE_KINDS = (FACE_KIND_SURFACE, FACE_KIND_LIGHT, FACE_KIND_OCCLUDER)
 
 #: reflectance used when a mesh has neither a bound material nor displayColor
 DEFAULT_REFLECTANCE = (0.5, 0.5, 0.5)
@@ -62,6 +72,9 @@ class MeshInfo:
     """The authored (or fallback) ``subdivisionScheme``; baking uses the control cage."""
     material_paths: tuple[str, ...] = ()
     """Distinct bound materials (paths), for reporting."""
+    occluder_only: bool = False
+    """True for a ``radiosity:occluderOnly`` mesh: its faces are ``FACE_KIND_OCCLUDER``
+    and it is not baked (no elements, nothing written)."""
 
 
 @dataclass
@@ -103,6 +116,22 @@ class Scene:
     lights: list[LightInfo] = field(default_factory=list)
     warnings: list[str] = field(default_factory=list)
 
+    face_max_edge: np.ndarray | None = None
+    """(F,) float64, metres: longest element edge on the face (``radiosity:maxEdgeLength``),
+    NaN where not authored (the stage-wide setting applies).  ``None`` at
+    construction means "all NaN"."""
+    face_min_area: np.ndarray | None = None
+    """(F,) float64, square metres: smallest element area on the face
+    (``radiosity:minElementArea``), NaN where not authored.  ``None`` at
+    construction means "all NaN"."""
+
+    def __post_init__(self) -> None:
+        F = self.n_faces
+        if self.face_max_edge is None:
+            self.face_max_edge = np.full(F, np.nan)
+        if self.face_min_area is None:
+            self.face_min_area = np.full(F, np.nan)
+
     # ----------------------------------------------------------------- queries
     @property
     def n_faces(self) -> int:
@@ -138,6 +167,8 @@ class Scene:
             ("face_light", np.int32),
             ("face_source_index", np.int32),
             ("face_double_sided", np.bool_),
+            ("face_max_edge", np.float64),
+            ("face_min_area", np.float64),
         ):
             _expect(getattr(self, name), (F,), dt, name)
         _expect(self.face_reflectance, (F, 3), np.float64, "face_reflectance")
@@ -159,6 +190,16 @@ class Scene:
             raise SceneError("reflectance must lie in [0, 1)")
         if np.any(~np.isfinite(self.face_emission)) or np.any(self.face_emission < 0):
             raise SceneError("emission must be finite and non-negative")
+        if F and not np.all(np.isin(self.face_kind, FACE_KINDS)):
+            raise SceneError(f"face_kind must be one of {FACE_KINDS} (FACE_KIND_*)")
+        occ = self.face_kind == FACE_KIND_OCCLUDER
+        if np.any(self.face_emission[occ] != 0) or np.any(self.face_reflectance[occ] != 0):
+            raise SceneError("occluder faces (FACE_KIND_OCCLUDER) must have zero reflectance and emission")
+        for name, unit in (("face_max_edge", "m"), ("face_min_area", "m^2")):
+            a = getattr(self, name)
+            set_ = ~np.isnan(a)
+            if np.any(~np.isfinite(a[set_])) or np.any(a[set_] <= 0):
+                raise SceneError(f"Scene.{name} must be NaN (not set) or a positive finite value in {unit}")
 
 
 def _expect(a: np.ndarray, shape: tuple, dtype, name: str) -> None:

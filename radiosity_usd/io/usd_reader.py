@@ -23,7 +23,20 @@ Reading rules, in the order they are applied:
   ``diffuseColor`` (reflectance) and ``emissiveColor`` (radiance, W sr^-1 m^-2);
   otherwise ``primvars:displayColor`` (per-face mean) or ``DEFAULT_REFLECTANCE``;
 * lights: ``RectLight`` and ``DiskLight`` become emitting polygons facing their
-  local -Z; other light types are reported and ignored.
+  local -Z; other light types are reported and ignored;
+* ``RadiosityAPI`` (schemas/schema.usda), applied to a prim, covers the meshes and
+  lights of the prim and of all its descendants: ``radiosity:exclude = true``
+  prunes the subtree (nothing in it is read, and a descendant cannot bring it
+  back); every other attribute is resolved per attribute from the nearest prim
+  (the mesh or light itself, then its ancestors) that has the API applied and an
+  authored value.  ``radiosity:occluderOnly`` makes the mesh's faces
+  ``FACE_KIND_OCCLUDER`` (zero reflectance and emission, materials not read);
+  ``radiosity:emissionScale`` multiplies the emitted radiance of meshes and
+  lights; ``radiosity:maxEdgeLength`` (metres) and ``radiosity:minElementArea``
+  (square metres, both independent of ``metersPerUnit``) fill
+  ``Scene.face_max_edge`` / ``Scene.face_min_area`` (NaN where unset).
+  ``radiosity:*`` attributes on a prim without the API applied are reported and
+  ignored.
 
 Warnings go to ``Scene.warnings`` and to ``logging.getLogger("radiosity_usd")``,
 one line each, naming the prim.
@@ -35,7 +48,7 @@ import logging
 import math
 import os
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +60,7 @@ from ..geometry import polygon_area, triangulate_faces
 from ..scene import (
     DEFAULT_REFLECTANCE,
     FACE_KIND_LIGHT,
+    FACE_KIND_OCCLUDER,
     FACE_KIND_SURFACE,
     LightInfo,
     MeshInfo,
@@ -62,6 +76,17 @@ PREVIEW_SURFACE_DEFAULTS = {"diffuseColor": (0.18, 0.18, 0.18), "emissiveColor":
 MAX_CLAMPED_REFLECTANCE = 0.999
 
 _PRIMVAR_READER_PREFIX = "UsdPrimvarReader_"
+
+#: the per-prim API schema (schemas/schema.usda) and its attributes
+RADIOSITY_API = "RadiosityAPI"
+_API_EXCLUDE = "radiosity:exclude"
+_API_ATTRS = {
+    # attribute -> key of _PrimOptions
+    "radiosity:occluderOnly": "occluder_only",
+    "radiosity:maxEdgeLength": "max_edge",
+    "radiosity:minElementArea": "min_area",
+    "radiosity:emissionScale": "emission_scale",
+}
 
 
 def read_stage(
@@ -142,6 +167,16 @@ class _Surface:
     diffuse_primvar: str | None = None  # diffuseColor comes from a UsdPrimvarReader of this primvar
 
 
+@dataclass(frozen=True)
+class _PrimOptions:
+    """``RadiosityAPI`` values resolved for one prim (see the module docstring)."""
+
+    occluder_only: bool = False
+    max_edge: float = float("nan")  # metres, NaN: not set
+    min_area: float = float("nan")  # square metres, NaN: not set
+    emission_scale: float = 1.0
+
+
 @dataclass
 class _Block:
     """One mesh's or light's share of the Scene arrays."""
@@ -157,6 +192,8 @@ class _Block:
     double_sided: np.ndarray
     triangles: np.ndarray  # local to the block's points
     triangle_face: np.ndarray  # local to the block's faces
+    max_edge: float = float("nan")  # metres, for every face of the block
+    min_area: float = float("nan")  # square metres, for every face of the block
 
 
 def _as_rgb(value) -> np.ndarray | None:
@@ -199,6 +236,7 @@ class _StageReader:
         self.warnings: list[str] = []
         self._surfaces: dict[str, _Surface | None] = {}
         self._xform_times: dict[Sdf.Path, float | None] = {}
+        self._options: dict[Sdf.Path, _PrimOptions] = {}
 
     # ------------------------------------------------------------- plumbing
     def warn(self, message: str) -> None:
@@ -304,6 +342,9 @@ class _StageReader:
             if prototype_roots and any(path.HasPrefix(r) for r in prototype_roots):
                 it.PruneChildren()
                 continue
+            if self._excluded(prim):
+                it.PruneChildren()
+                continue
             if prim.IsA(UsdGeom.Imageable):
                 img = UsdGeom.Imageable(prim)
                 if img.ComputeVisibility(self.tc) == invisible or self._locally_invisible(img):
@@ -336,6 +377,67 @@ class _StageReader:
             meshes = [p for p in meshes if outside(p)]
             lights = [(p, t) for p, t in lights if outside(p)]
         return meshes, lights
+
+    # ------------------------------------------------------------- RadiosityAPI
+    def _excluded(self, prim: Usd.Prim) -> bool:
+        """``radiosity:exclude`` of the prim's own RadiosityAPI (ancestors are pruned by the traversal)."""
+        if not prim.HasAPI(RADIOSITY_API):
+            self._check_unapplied(prim)
+            return False
+        attr = prim.GetAttribute(_API_EXCLUDE)
+        value = self.get(attr)
+        if value is not None and not isinstance(value, bool):
+            raise SchemaError(f"{prim.GetPath()}: {_API_EXCLUDE} must be a bool, got {value!r}")
+        return bool(value)
+
+    def _check_unapplied(self, prim: Usd.Prim) -> None:
+        names = [
+            p.GetName() for p in prim.GetAuthoredPropertiesInNamespace("radiosity")
+            if p.GetName() == _API_EXCLUDE or p.GetName() in _API_ATTRS
+        ]
+        if names:
+            self.warn(
+                f"{prim.GetPath()}: {', '.join(sorted(names))} authored but RadiosityAPI is not applied; "
+                "ignored (apply the schema: prepend apiSchemas = [\"RadiosityAPI\"])"
+            )
+
+    def prim_options(self, prim: Usd.Prim) -> _PrimOptions:
+        """RadiosityAPI values for ``prim``: per attribute, the nearest authored one on it or its ancestors."""
+        path = prim.GetPath()
+        cached = self._options.get(path)
+        if cached is not None:
+            return cached
+        parent = prim.GetParent()
+        base = self.prim_options(parent) if parent and not parent.IsPseudoRoot() else _PrimOptions()
+        own: dict[str, object] = {}
+        if prim.HasAPI(RADIOSITY_API):
+            for name, key in _API_ATTRS.items():
+                attr = prim.GetAttribute(name)
+                if attr and attr.HasAuthoredValue():
+                    own[key] = self._api_value(prim, name, self.get(attr))
+        opts = replace(base, **own) if own else base
+        self._options[path] = opts
+        return opts
+
+    @staticmethod
+    def _api_value(prim: Usd.Prim, name: str, value):
+        where = f"{prim.GetPath()}: {name}"
+        if name == "radiosity:occluderOnly":
+            if not isinstance(value, bool):
+                raise SchemaError(f"{where} must be a bool, got {value!r}")
+            return value
+        try:
+            v = float(value)
+        except (TypeError, ValueError):
+            raise SchemaError(f"{where} must be a number, got {value!r}") from None
+        if name == "radiosity:emissionScale":
+            if not (math.isfinite(v) and v >= 0):
+                raise SchemaError(f"{where} is {v!r}; author a finite factor >= 0")
+            return v
+        unit = "length in metres" if name == "radiosity:maxEdgeLength" else "area in square metres"
+        if not (math.isfinite(v) and v > 0):
+            raise SchemaError(f"{where} is {v!r}; author a positive {unit} (or leave it unset)")
+        return v
 
     def _locally_invisible(self, img: UsdGeom.Imageable) -> bool:
         """For ``time=None``: visibility authored only as time samples, at its earliest sample."""
@@ -446,7 +548,15 @@ class _StageReader:
         vertices = indices[source_corner]
         triangles, triangle_face = triangulate_faces(world, offsets, vertices)
 
-        reflectance, emission, material_paths = self._mesh_materials(prim, mesh, counts, indices, n_pts)
+        opts = self.prim_options(prim)
+        if opts.occluder_only:
+            # radiosity:occluderOnly: the faces only occlude, so their materials are not read
+            reflectance = np.zeros((n_authored, 3))
+            emission = np.zeros((n_authored, 3))
+            material_paths: tuple[str, ...] = ()
+        else:
+            reflectance, emission, material_paths = self._mesh_materials(prim, mesh, counts, indices, n_pts)
+            emission = emission * opts.emission_scale
         double_sided = bool(self.get(mesh.GetDoubleSidedAttr()))
         scheme = self.get(mesh.GetSubdivisionSchemeAttr())
         info = MeshInfo(
@@ -461,19 +571,22 @@ class _StageReader:
             flip_winding=flip,
             subdivision_scheme=str(scheme) if scheme is not None else str(UsdGeom.Tokens.catmullClark),
             material_paths=material_paths,
+            occluder_only=opts.occluder_only,
         )
         block = _Block(
             points=world,
             local_points=local,
             counts=kc,
             vertices=vertices,
-            kind=FACE_KIND_SURFACE,
+            kind=FACE_KIND_OCCLUDER if opts.occluder_only else FACE_KIND_SURFACE,
             source_index=kept,
             reflectance=reflectance[kept],
             emission=emission[kept],
             double_sided=np.full(kept.shape[0], double_sided),
             triangles=triangles,
             triangle_face=triangle_face,
+            max_edge=opts.max_edge,
+            min_area=opts.min_area,
         )
         return block, info
 
@@ -789,6 +902,10 @@ class _StageReader:
                 raise SceneError(f"{path}: inputs:colorTemperature {kelvin!r}: {exc}") from None
         if bool(self.get(lux.GetNormalizeAttr())):
             radiance = radiance / area
+        opts = self.prim_options(prim)
+        radiance = radiance * opts.emission_scale
+        if opts.occluder_only:
+            self.warn(f"{path}: radiosity:occluderOnly does not apply to a light (lights never occlude); ignored")
         if not np.all(np.isfinite(radiance)) or np.any(radiance < 0):
             raise SceneError(
                 f"{path}: {light_type} radiance {radiance.tolist()} is negative or not finite; "
@@ -807,6 +924,8 @@ class _StageReader:
             double_sided=np.zeros(1, dtype=bool),
             triangles=np.stack([np.zeros(n - 2), np.arange(1, n - 1), np.arange(2, n)], axis=1).astype(np.int64),
             triangle_face=np.zeros(n - 2, dtype=np.int64),
+            max_edge=opts.max_edge,
+            min_area=opts.min_area,
         )
 
     def _light_size(self, prim: Usd.Prim, name: str, attr: Usd.Attribute) -> float:
@@ -854,6 +973,8 @@ class _StageReader:
             face_double_sided=cat([b.double_sided for b in blocks], np.bool_),
             triangles=cat([b.triangles + n_pts[i] for i, b in enumerate(blocks)], np.int32, (3,)),
             triangle_face=cat([b.triangle_face + n_faces[i] for i, b in enumerate(blocks)], np.int32),
+            face_max_edge=cat([np.full(b.counts.shape[0], b.max_edge) for b in blocks], np.float64),
+            face_min_area=cat([np.full(b.counts.shape[0], b.min_area) for b in blocks], np.float64),
             meshes=meshes,
             lights=lights,
             warnings=self.warnings,
