@@ -35,7 +35,7 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from .errors import SolverError
-from .scene import FACE_KIND_SURFACE, Scene
+from .scene import FACE_KIND_OCCLUDER, FACE_KIND_SURFACE, Scene
 
 #: relative tolerance of length comparisons in the refinement (rounding-level)
 LENGTH_TOL = 1e-9
@@ -131,6 +131,15 @@ def face_max_edges(
         a_max = max_subsource_power * total / e_lum[emit]
         # an element with longest edge h has area <= sqrt(3)/4 h^2
         h[emit] = np.minimum(h[emit], np.maximum(np.sqrt(4.0 * a_max / math.sqrt(3.0)), MIN_EMITTER_EDGE * max_edge))
+    # per-prim limits (RadiosityAPI): a shorter maximum edge, and no element smaller
+    # than the minimum area (an element with longest edge h has area >= h^2 / 4 for
+    # the bisection's right triangles, so h stays >= 2 sqrt(A_min)); NaN = not set
+    per_face = getattr(scene, "face_max_edge", None)
+    if per_face is not None:
+        h = np.fmin(h, per_face)
+    min_area = getattr(scene, "face_min_area", None)
+    if min_area is not None:
+        h = np.fmax(h, 2.0 * np.sqrt(min_area))
     return h
 
 
@@ -349,8 +358,10 @@ def build_receiver_mesh(
             f"meshing to a maximum edge of {max_edge:.4g} m would make about {est:,} elements "
             f"(limit {MAX_ELEMENTS:,}); raise --max-edge"
         )
+    # occluder-only faces (RadiosityAPI) block rays but are neither meshed nor shot
+    meshed = scene.face_kind[scene.triangle_face] != FACE_KIND_OCCLUDER
     pts, loc, parents, node_tri, node_parent, node_face = _refine(
-        scene.points, scene.local_points, scene.triangles, scene.triangle_face, h_face
+        scene.points, scene.local_points, scene.triangles[meshed], scene.triangle_face[meshed], h_face
     )
     pre, counts, starts, child_sorted = _preorder(node_parent, node_face)
     N = pre.shape[0]
