@@ -4,14 +4,15 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import os
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
 from . import __version__
-from .errors import SceneError
+from .errors import SceneError, SchemaError
 from .scene import Scene
 from .solver import Settings, Solution, solve
 
@@ -117,18 +118,41 @@ def _plain(d: dict) -> dict:
     return out
 
 
+def resolve_bake_settings(input_path: str, overrides: dict | None = None) -> tuple[Settings, dict, str | None]:
+    """Settings from the stage's ``RadiositySettings`` prim, overridden by ``overrides``
+    (``None`` values = not given); returns (Settings, every resolved key, settings prim path)."""
+    from .io.usd_settings import read_stage_settings, resolve_settings
+
+    stage_values = read_stage_settings(input_path)
+    resolved = resolve_settings(stage_values, dict(overrides or {}))
+    method = resolved.get("method") or "analytic"
+    if method != "analytic":
+        raise SchemaError(
+            f"{getattr(stage_values, 'prim_path', None) or 'settings'}: method {method!r} is a form-factor "
+            "estimator for diagnostics; the bake uses the analytic (hybrid) method"
+        )
+    names = {f.name for f in fields(Settings)}
+    settings = Settings(**{k: v for k, v in resolved.items() if k in names and v is not None})
+    return settings, resolved, getattr(stage_values, "prim_path", None)
+
+
 def bake(
     input_path: str,
     output_path: str,
     settings: Settings | None = None,
     *,
+    overrides: dict | None = None,
     time_code: float | None = None,
-    flatten: bool = False,
+    flatten: bool | None = None,
     clamp_reflectance: bool = False,
     progress=None,
 ) -> BakeResult:
     """Read ``input_path``, solve, and write the baked layer to ``output_path``.
 
+    ``settings`` given: used as they are.  Otherwise the stage's
+    ``RadiositySettings`` prim (if any) sets them, and ``overrides`` (e.g. the
+    command line's flags) win over it.  ``flatten=None`` takes the stage's
+    ``flatten`` output option (default False).
     The input is never modified; the output is written atomically.
     """
     from .io.provenance import input_layers
@@ -138,6 +162,16 @@ def bake(
     t0 = time.perf_counter()
     input_path = os.fspath(input_path)
     output_path = os.fspath(output_path)
+    settings_prim = None
+    resolved = None
+    if settings is None:
+        settings, resolved, settings_prim = resolve_bake_settings(input_path, overrides)
+        if resolved.get("form_factor_threshold") is not None:
+            logging.getLogger("radiosity_usd").warning(
+                "formFactorThreshold is not used yet: receivers are meshed uniformly to the maximum edge")
+        if flatten is None:
+            flatten = bool(resolved.get("flatten") or False)
+    flatten = bool(flatten)
     scene = read_stage(input_path, time=time_code, clamp_reflectance=clamp_reflectance)
     t_read = time.perf_counter()
     if not scene.meshes:
@@ -172,6 +206,8 @@ def bake(
                 },
                 "time_code": "default" if time_code is None else float(time_code),
                 "settings": settings_dict,
+                "settings_prim": settings_prim or "",
+                "flatten": flatten,
                 "stats": stats,
                 "units": {"radiance": "W sr^-1 m^-2", "metersPerUnit": scene.meters_per_unit},
             }

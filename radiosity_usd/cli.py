@@ -36,18 +36,21 @@ def build_parser() -> argparse.ArgumentParser:
     b = sub.add_parser("bake", help="bake a USD stage into an output layer that composes over it")
     b.add_argument("input", help="input USD file (never modified)")
     b.add_argument("-o", "--output", required=True, help="output layer (.usda/.usdc/.usd)")
-    b.add_argument("--flatten", action="store_true", help="write one standalone flattened stage")
+    b.add_argument("--flatten", action="store_true", default=None, help="write one standalone flattened stage")
+    # setting flags default to None: a RadiositySettings prim on the stage sets what is
+    # not given here; the defaults named in the help apply when neither says
     b.add_argument("--max-edge", type=_positive, help="longest element edge in metres (default: scene diagonal / 32)")
-    b.add_argument("--tolerance", type=_positive, default=1e-3, help="stop when unshot power < this fraction of emitted (default 1e-3)")
-    b.add_argument("--max-shots", type=int, default=100_000, help="upper bound on shots (default 100000)")
-    b.add_argument("--max-subsource-power", type=_positive, default=0.05, help="largest share of emitted power per subsource (default 0.05)")
+    b.add_argument("--tolerance", type=_positive, help="stop when unshot power < this fraction of emitted (default 1e-3)")
+    b.add_argument("--max-shots", type=int, help="upper bound on shots (default 100000)")
+    b.add_argument("--max-subsource-power", type=_positive, help="largest share of emitted power per subsource (default 0.05)")
     b.add_argument("--max-subsource-edge", type=_positive, help="longest subsource edge in metres (default 4 x max edge)")
-    b.add_argument("--near-distance", type=_positive, default=1.0, help="normalised distance below which subsources are split per receiver (default 1.0)")
-    b.add_argument("--crease-angle", type=float, default=20.0, help="degrees; vertices split where faces meet more sharply (default 20)")
-    b.add_argument("--visibility", choices=("rays", "hemicube+rays", "auto"), default="rays",
+    b.add_argument("--near-distance", type=_positive, help="normalised distance below which subsources are split per receiver (default 1.0)")
+    b.add_argument("--crease-angle", type=float, help="degrees; vertices split where faces meet more sharply (default 20)")
+    b.add_argument("--area-threshold", type=_positive, help="smallest element area in m^2 (default: no bound)")
+    b.add_argument("--visibility", choices=("rays", "hemicube+rays", "auto"),
                    help="visibility test: a BSP ray per pair, the hemicube pre-test with rays where it is "
                         "ambiguous, or per shot whichever is predicted cheaper (default rays)")
-    b.add_argument("--hemicube-resolution", type=int, default=128,
+    b.add_argument("--hemicube-resolution", type=int,
                    help="pixels along a hemicube face's edge, even, >= 8 (default 128)")
     b.add_argument("--time", type=float, default=None, help="time code to read the stage at (default: the default time)")
     b.add_argument("--clamp-reflectance", action="store_true", help="clamp reflectance >= 1 to 0.999 instead of failing")
@@ -61,19 +64,12 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _cmd_bake(args) -> int:
     from .api import bake
-    from .solver import Settings
 
-    settings = Settings(
-        max_edge=args.max_edge,
-        tolerance=args.tolerance,
-        max_shots=args.max_shots,
-        max_subsource_power=args.max_subsource_power,
-        max_subsource_edge=args.max_subsource_edge,
-        near_distance=args.near_distance,
-        crease_angle=args.crease_angle,
-        visibility=args.visibility,
-        hemicube_resolution=args.hemicube_resolution,
-    )
+    overrides = {
+        key: getattr(args, key)
+        for key in ("max_edge", "tolerance", "max_shots", "max_subsource_power", "max_subsource_edge",
+                    "near_distance", "crease_angle", "area_threshold", "visibility", "hemicube_resolution")
+    }
     progress = None
     if args.verbose:
         def progress(shot, residual):
@@ -82,7 +78,7 @@ def _cmd_bake(args) -> int:
     result = bake(
         args.input,
         args.output,
-        settings,
+        overrides=overrides,
         time_code=args.time,
         flatten=args.flatten,
         clamp_reflectance=args.clamp_reflectance,

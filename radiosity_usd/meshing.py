@@ -113,7 +113,7 @@ def default_max_edge(scene: Scene) -> float:
 
 
 def face_max_edges(
-    scene: Scene, max_edge: float, *, max_subsource_power: float = 0.05
+    scene: Scene, max_edge: float, *, max_subsource_power: float = 0.05, min_area: float | None = None
 ) -> np.ndarray:
     """Per-face maximum edge: ``max_edge``, smaller on emitters so that one element
     emits at most ``max_subsource_power`` of the total emitted power (thesis §3.4 iii)."""
@@ -137,9 +137,12 @@ def face_max_edges(
     per_face = getattr(scene, "face_max_edge", None)
     if per_face is not None:
         h = np.fmin(h, per_face)
-    min_area = getattr(scene, "face_min_area", None)
+    face_min = getattr(scene, "face_min_area", None)
+    if face_min is None:
+        face_min = np.full(F, np.nan)
     if min_area is not None:
-        h = np.fmax(h, 2.0 * np.sqrt(min_area))
+        face_min = np.where(np.isnan(face_min), float(min_area), face_min)
+    h = np.fmax(h, 2.0 * np.sqrt(face_min))
     return h
 
 
@@ -344,6 +347,7 @@ def build_receiver_mesh(
     *,
     crease_angle_deg: float = 20.0,
     max_subsource_power: float = 0.05,
+    min_area: float | None = None,
 ) -> ReceiverMesh:
     """Mesh every face of the scene (receivers and emitters) for the solver."""
     if max_edge is None:
@@ -351,7 +355,7 @@ def build_receiver_mesh(
     if not (max_edge > 0 and math.isfinite(max_edge)):
         raise ValueError(f"max_edge must be a positive length in metres, got {max_edge}")
     F = scene.n_faces
-    h_face = face_max_edges(scene, max_edge, max_subsource_power=max_subsource_power)
+    h_face = face_max_edges(scene, max_edge, max_subsource_power=max_subsource_power, min_area=min_area)
     est = estimate_elements(scene, h_face)
     if est > MAX_ELEMENTS:
         raise SolverError(

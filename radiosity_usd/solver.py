@@ -32,7 +32,7 @@ from .errors import SolverError
 from .kernels.hemicube import hemicube_frame, render_hemicubes
 from .kernels.shoot import count_front, gather_to_elements, node_unshot, select_subsources, shoot, shoot_hemicubes
 from .meshing import LUMINANCE, ReceiverMesh, build_receiver_mesh
-from .scene import FACE_KIND_SURFACE, Scene
+from .scene import FACE_KIND_LIGHT, FACE_KIND_SURFACE, Scene
 
 
 #: values of ``Settings.visibility``
@@ -67,6 +67,9 @@ class Settings:
     ray_epsilon: float | None = None
     """Ray end-point margin (m); default: 1e-8 x scene diagonal."""
     bsp_seed: int = 0
+    area_threshold: float | None = None
+    """Smallest element area (m^2) the mesher may make (thesis §6.4); per-prim
+    ``radiosity:minElementArea`` takes precedence; None: no bound."""
     visibility: str = "rays"
     """How a subsource/vertex pair's visibility is decided (thesis ch. 4):
     ``"rays"`` one BSP ray per pair; ``"hemicube+rays"`` the §4.1 item-buffer
@@ -95,6 +98,8 @@ class Settings:
             v = getattr(s, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise SolverError(f"setting {name} must be a positive length in metres, got {v!r}")
+        if s.area_threshold is not None and not (math.isfinite(s.area_threshold) and s.area_threshold > 0):
+            raise SolverError(f"setting area_threshold must be a positive area in m^2, got {s.area_threshold!r}")
         if not (0 < s.tolerance < 1):
             raise SolverError(f"setting tolerance must lie in (0, 1), got {s.tolerance!r}")
         if s.visibility not in VISIBILITY_METHODS:
@@ -123,14 +128,14 @@ class Solution:
 
 
 def build_occluders(scene: Scene, seed: int = 0) -> BSPTree:
-    """BSP tree of every surface triangle (lights do not occlude)."""
-    surf = scene.face_kind[scene.triangle_face] == FACE_KIND_SURFACE
+    """BSP tree of every surface and occluder-only triangle (lights do not occlude)."""
+    surf = scene.face_kind[scene.triangle_face] != FACE_KIND_LIGHT
     return build_bsp(scene.points, np.ascontiguousarray(scene.triangles[surf]), seed=seed)
 
 
 def occluder_faces(scene: Scene) -> np.ndarray:
     """(T,) int32 scene face of every occluder triangle (rows of :func:`build_occluders`)."""
-    surf = scene.face_kind[scene.triangle_face] == FACE_KIND_SURFACE
+    surf = scene.face_kind[scene.triangle_face] != FACE_KIND_LIGHT
     return np.ascontiguousarray(scene.triangle_face[surf], dtype=np.int32)
 
 
@@ -229,6 +234,7 @@ def solve(scene: Scene, settings: Settings | None = None, *, progress=None) -> S
         settings.max_edge,
         crease_angle_deg=settings.crease_angle,
         max_subsource_power=settings.max_subsource_power,
+        min_area=settings.area_threshold,
     )
     t_mesh = time.perf_counter()
     bsp = build_occluders(scene, settings.bsp_seed)

@@ -96,3 +96,61 @@ def test_provenance_follows_sublayers_and_references(tmp_path):
     paths = list(data["input"]["layer_paths"])
     assert len(paths) > 5 and str(entry) in paths
     assert main(["check", str(out)]) == 0
+
+
+def _with_settings(tmp_path, body: str, name="s.usda"):
+    """The parallel-squares sample sublayered under a layer holding a RadiositySettings prim."""
+    src = tmp_path / name
+    src.write_text(
+        "#usda 1.0\n(\n    subLayers = [@" + str(ROOT / "samples" / "parallel_squares.usda") + "@]\n"
+        '    metersPerUnit = 1\n    upAxis = "Z"\n    defaultPrim = "World"\n)\n\n'
+        'def RadiositySettings "BakeSettings"\n{\n' + body + "\n}\n"
+    )
+    return src
+
+
+def test_stage_settings_are_used_and_command_line_flags_win(tmp_path):
+    src = _with_settings(tmp_path, "    double maxEdge = 0.2\n    double tolerance = 0.01")
+    out = tmp_path / "o.usda"
+    assert main(["bake", str(src), "-o", str(out), "-q"]) == 0
+    stage = Usd.Stage.Open(str(out))
+    data = stage.GetRootLayer().customLayerData["radiosity_usd"]
+    assert data["settings"]["max_edge"] == 0.2 and data["settings"]["tolerance"] == 0.01
+    assert data["settings_prim"] == "/BakeSettings"
+    out2 = tmp_path / "o2.usda"
+    assert main(["bake", str(src), "-o", str(out2), "--max-edge", "0.5", "-q"]) == 0
+    stage2 = Usd.Stage.Open(str(out2))
+    d2 = stage2.GetRootLayer().customLayerData["radiosity_usd"]
+    assert d2["settings"]["max_edge"] == 0.5 and d2["settings"]["tolerance"] == 0.01
+    assert d2["stats"]["vertices"] < data["stats"]["vertices"]
+
+
+def test_bad_stage_setting_is_one_clear_line(tmp_path, capsys):
+    src = _with_settings(tmp_path, "    double tolerance = -1")
+    assert main(["bake", str(src), "-o", str(tmp_path / "o.usda"), "-q"]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "/BakeSettings" in err[0] and "tolerance" in err[0]
+
+
+def test_occluder_only_mesh_casts_a_shadow_but_is_not_baked(tmp_path):
+    from radiosity_usd.io import samples
+
+    base = samples.emitter_with_blocker(tmp_path / "b.usda", receiver_divisions=6)
+    src = tmp_path / "occ.usda"
+    src.write_text(
+        "#usda 1.0\n(\n    subLayers = [@" + str(base) + "@]\n    metersPerUnit = 1\n    upAxis = \"Z\"\n"
+        '    defaultPrim = "World"\n)\n\nover "World"\n{\n    over "Blocker" (prepend apiSchemas = ["RadiosityAPI"])\n'
+        "    {\n        bool radiosity:occluderOnly = true\n    }\n}\n"
+    )
+    settings = Settings(max_edge=0.25, tolerance=1e-6)
+    with_blocker = bake(base, tmp_path / "a.usda", settings)
+    occ = bake(src, tmp_path / "o.usda", settings)
+    stage = Usd.Stage.Open(str(tmp_path / "o.usda"))
+    blocker = stage.GetPrimAtPath("/World/Blocker")
+    assert not UsdGeom.PrimvarsAPI(blocker).GetPrimvar("radiosity:radiance").HasValue()
+    stage_a = Usd.Stage.Open(str(tmp_path / "a.usda"))
+    rec_a = np.array(UsdGeom.PrimvarsAPI(stage_a.GetPrimAtPath("/World/Receiver")).GetPrimvar("radiosity:radiance").Get())
+    rec_o = np.array(UsdGeom.PrimvarsAPI(stage.GetPrimAtPath("/World/Receiver")).GetPrimvar("radiosity:radiance").Get())
+    # the blocker is black, so as an occluder only it shades the receiver exactly as before
+    np.testing.assert_allclose(rec_o, rec_a, rtol=1e-9, atol=1e-12)
+    assert occ.stats["vertices"] < with_blocker.stats["vertices"]
