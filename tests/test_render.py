@@ -130,3 +130,19 @@ def test_single_sided_triangles_are_culled_from_behind():
     _, back, _ = render_arrays(QUAD, QUAD_TRIS[:, ::-1], col, view, proj, 32, 32, cull=cull)
     _, both, _ = render_arrays(QUAD, QUAD_TRIS[:, ::-1], col, view, proj, 32, 32)
     assert front.sum() > 100 and back.sum() == 0 and both.sum() == front.sum()
+
+
+def test_cli_render_and_diagnose(tmp_path):
+    from pathlib import Path
+
+    from radiosity_usd.cli import main
+
+    root = Path(__file__).resolve().parents[1]
+    baked = tmp_path / "b.usda"
+    assert main(["bake", str(root / "samples" / "parallel_squares.usda"), "-o", str(baked), "--max-edge", "0.25", "-q"]) == 0
+    assert main(["render", str(baked), "-o", str(tmp_path / "r.png"), "--width", "64", "--wireframe"]) == 0
+    assert (tmp_path / "r.png").stat().st_size > 0
+    assert main(["render", str(baked), "-o", str(tmp_path / "r.txt")]) == 1
+    assert main(["diagnose", "cross-section", "--method", "analytic", "hemicube", "--resolution", "12",
+                 "--hemicube-resolution", "32", "-o", str(tmp_path / "maps")]) == 0
+    assert any(p.suffix == ".png" for p in (tmp_path / "maps").iterdir())
