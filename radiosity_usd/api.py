@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 from . import __version__
-from .errors import SceneError, SchemaError
+from .errors import OutputError, SceneError, SchemaError
 from .scene import Scene
 from .solver import Settings, Solution, solve
 
@@ -146,6 +146,9 @@ def bake(
     flatten: bool | None = None,
     clamp_reflectance: bool = False,
     progress=None,
+    snapshots: str | None = None,
+    snapshot_every: int = 10,
+    snapshot_layers: bool = False,
 ) -> BakeResult:
     """Read ``input_path``, solve, and write the baked layer to ``output_path``.
 
@@ -180,7 +183,10 @@ def bake(
         scene.warnings.append(
             f"{input_path}: no emitters (no emissiveColor > 0 and no RectLight/DiskLight); the bake is all zero"
         )
-    solution = solve(scene, settings, progress=progress)
+    observer = None
+    if snapshots is not None:
+        observer = _snapshot_writer(input_path, scene, settings, snapshots, snapshot_every, snapshot_layers)
+    solution = solve(scene, settings, progress=progress, observer=observer)
     t_solve = time.perf_counter()
     exposure = display_exposure(solution)
     meshes = mesh_bakes(scene, solution, exposure)
@@ -217,6 +223,38 @@ def bake(
     stats["time_write_s"] = time.perf_counter() - t_solve
     stats["time_total_s"] = time.perf_counter() - t0
     return BakeResult(scene=scene, solution=solution, output_path=output_path, stats=stats)
+
+
+def _snapshot_writer(input_path, scene, settings, directory, every, keep_layers):
+    """An observer that, every ``every`` shots, writes the intermediate bake as a layer
+    (kept when ``keep_layers``) and a PNG preview rendered from it."""
+    from .io.usd_writer import write_bake
+    from .render import render
+
+    if every < 1:
+        raise SchemaError(f"snapshot interval must be >= 1 shot, got {every}")
+    out = os.path.abspath(os.fspath(directory))
+    if not os.path.isdir(out):
+        try:
+            os.makedirs(out)
+        except OSError as e:
+            raise OutputError(f"{out}: cannot create the snapshot directory ({e.strerror})") from None
+    state = {"exposure": None}
+
+    def observe(shot, residual, mesh, radiosity):
+        if shot % every:
+            return
+        sol = Solution(mesh=mesh, radiosity=radiosity, settings=settings.resolved(scene), stats={})
+        if state["exposure"] is None:
+            state["exposure"] = display_exposure(sol)  # one exposure for the whole series
+        layer = os.path.join(out, f"shot_{shot:05d}.usda")
+        write_bake(input_path, layer, mesh_bakes(scene, sol, state["exposure"]),
+                   custom_layer_data={"radiosity_usd": {"snapshot": {"shot": shot, "residual": residual}}})
+        render(layer, os.path.join(out, f"shot_{shot:05d}.png"), exposure=state["exposure"], width=320)
+        if not keep_layers:
+            os.unlink(layer)
+
+    return observe
 
 
 def radiance_range(result: BakeResult) -> tuple[float, float]:

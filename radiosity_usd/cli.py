@@ -54,6 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="pixels along a hemicube face's edge, even, >= 8 (default 128)")
     b.add_argument("--time", type=float, default=None, help="time code to read the stage at (default: the default time)")
     b.add_argument("--clamp-reflectance", action="store_true", help="clamp reflectance >= 1 to 0.999 instead of failing")
+    b.add_argument("--snapshots", metavar="DIR", help="write a preview image of the bake every --every shots into DIR")
+    b.add_argument("--every", type=int, default=10, help="shots between snapshots (default 10)")
+    b.add_argument("--snapshot-layers", action="store_true", help="keep the intermediate USD layer beside each snapshot image")
     b.add_argument("--json", action="store_true", help="print the summary as JSON")
     b.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     b.add_argument("-v", "--verbose", action="store_true", help="print warnings and per-shot progress")
@@ -83,6 +86,9 @@ def _cmd_bake(args) -> int:
         flatten=args.flatten,
         clamp_reflectance=args.clamp_reflectance,
         progress=progress,
+        snapshots=args.snapshots,
+        snapshot_every=args.every,
+        snapshot_layers=args.snapshot_layers,
     )
     s = result.stats
     if args.json:

@@ -222,10 +222,12 @@ def visibility_cost(n_tests: int, n_subsources: int, n_triangles: int, resolutio
     return rays, hybrid
 
 
-def solve(scene: Scene, settings: Settings | None = None, *, progress=None) -> Solution:
+def solve(scene: Scene, settings: Settings | None = None, *, progress=None, observer=None) -> Solution:
     """Mesh the scene and shoot until the unshot power is below the tolerance.
 
-    ``progress(shot, residual)`` is called after every shot when given.
+    ``progress(shot, residual)`` is called after every shot when given;
+    ``observer(shot, residual, mesh, radiosity)`` too, with the current (V, 3)
+    vertex radiosity (a fresh array), e.g. to write snapshots.
     """
     settings = (settings or Settings()).resolved(scene)
     t0 = time.perf_counter()
@@ -239,7 +241,7 @@ def solve(scene: Scene, settings: Settings | None = None, *, progress=None) -> S
     t_mesh = time.perf_counter()
     bsp = build_occluders(scene, settings.bsp_seed)
     t_bsp = time.perf_counter()
-    radiosity, stats = shoot_progressive(mesh, bsp, settings, progress=progress,
+    radiosity, stats = shoot_progressive(mesh, bsp, settings, progress=progress, observer=observer,
                                          occluder_face=occluder_faces(scene))
     t_end = time.perf_counter()
     stats.update(
@@ -256,7 +258,7 @@ def solve(scene: Scene, settings: Settings | None = None, *, progress=None) -> S
 
 
 def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, progress=None,
-                      occluder_face=None):
+                      occluder_face=None, observer=None):
     """The shooting loop on a ready mesh and BSP tree; returns (radiosity, stats).
 
     ``occluder_face (T,) int32``: scene face of each BSP triangle, needed by the
@@ -382,6 +384,8 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
         total_subs += k
         if progress is not None:
             progress(shots, float(elem_power.sum()) / emitted)
+        if observer is not None:
+            observer(shots, float(elem_power.sum()) / emitted, mesh, mesh.vertex_emission + received)
     if not np.all(np.isfinite(received)) or np.any(received < 0):
         raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
     stats.update(shots=shots, rays=total_rays, subsources=total_subs, residual=residual,

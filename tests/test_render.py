@@ -146,3 +146,21 @@ def test_cli_render_and_diagnose(tmp_path):
     assert main(["diagnose", "cross-section", "--method", "analytic", "hemicube", "--resolution", "12",
                  "--hemicube-resolution", "32", "-o", str(tmp_path / "maps")]) == 0
     assert any(p.suffix == ".png" for p in (tmp_path / "maps").iterdir())
+
+
+def test_bake_snapshots_show_the_bake_converging(tmp_path):
+    from pathlib import Path
+
+    from radiosity_usd.cli import main
+    from radiosity_usd.io.images import read_image
+
+    root = Path(__file__).resolve().parents[1]
+    snaps = tmp_path / "snaps"
+    assert main(["bake", str(root / "samples" / "cornell_box.usda"), "-o", str(tmp_path / "b.usda"), "--max-edge", "0.1",
+                 "--tolerance", "0.02", "--snapshots", str(snaps), "--every", "4", "--snapshot-layers", "-q"]) == 0
+    pngs = sorted(snaps.glob("shot_*.png"))
+    layers = sorted(snaps.glob("shot_*.usda"))
+    assert len(pngs) >= 2 and len(layers) == len(pngs)
+    # the same exposure throughout: later snapshots hold more light
+    first, last = read_image(pngs[0]).mean(), read_image(pngs[-1]).mean()
+    assert last > first
