@@ -17,9 +17,9 @@ from . import __version__
 from .errors import RadiosityError
 
 
-from . import cli_check, cli_diagnose, cli_render  # noqa: E402  (parsers; their work is imported lazily)
+from . import cli_check, cli_compare, cli_diagnose, cli_render  # noqa: E402  (parsers; work imported lazily)
 
-_SUBCOMMANDS = {"check": cli_check, "render": cli_render, "diagnose": cli_diagnose}
+_SUBCOMMANDS = {"check": cli_check, "render": cli_render, "compare": cli_compare, "diagnose": cli_diagnose}
 
 
 def _positive(text: str) -> float:

@@ -60,3 +60,13 @@ def test_error_map_image(baked, tmp_path):
     c = compare(baked, baked)
     info = write_error_map(baked, c, tmp_path / "err.png", camera="auto", width=120)
     assert (tmp_path / "err.png").stat().st_size > 0 and info["lo"] == 0.0
+
+
+def test_compare_command_line(baked, tmp_path, capsys):
+    from radiosity_usd.cli import main
+
+    assert main(["compare", str(baked), str(baked), "--image", str(tmp_path / "e.png"), "--width", "64"]) == 0
+    out = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert out["max_relative_error"] == 0 and out["vertices"] > 50
+    assert (tmp_path / "e.png").exists()
+    assert main(["compare", str(baked), str(tmp_path / "missing.json")]) == 1
