@@ -211,7 +211,11 @@ def test_settings_and_cli_flags():
     args = build_parser().parse_args(["bake", "in.usda", "-o", "out.usda", "--visibility", "hemicube+rays",
                                       "--hemicube-resolution", "64"])
     assert args.visibility == "hemicube+rays" and args.hemicube_resolution == 64
-    assert build_parser().parse_args(["bake", "in.usda", "-o", "o.usda"]).visibility == "rays"
+    # not given on the command line: the stage's RadiositySettings, else the default, decide
+    assert build_parser().parse_args(["bake", "in.usda", "-o", "o.usda"]).visibility is None
+    from radiosity_usd.io.usd_settings import resolve_settings
+
+    assert resolve_settings({}, {"visibility": None})["visibility"] == "rays"
 
 
 def test_room_samples_mesh_to_the_stated_sizes():

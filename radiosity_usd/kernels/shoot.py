@@ -21,6 +21,9 @@ from .bsp import bsp_occluded
 from .formfactor import MAX_POLY, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
 
+#: largest subsource aspect ratio (longest edge over the height on it), thesis §3.4
+MAX_ASPECT = 2.0
+
 #: depth of the per-vertex subsource stack; deeper descents stop refining
 STACK = 256
 
@@ -52,7 +55,10 @@ def node_unshot(node_start, node_stop, leaf_start, leaf_stop, elem_area, elem_un
 def select_subsources(roots, node_area, node_edge, node_unshot_, node_child_start, node_child_count, node_children,
                       lum, max_power, max_edge, out):
     """Cut the patch's trees into subsources: descend while a node emits more than
-    ``max_power`` (luminance W) or is longer than ``max_edge`` (m).  Returns the count."""
+    ``max_power`` (luminance W), is longer than ``max_edge`` (m), or is more
+    elongated than ``MAX_ASPECT`` (thesis §3.4: aspect ratio between 1/2 and 2;
+    a triangle's aspect is its longest edge over the height on it, L^2 / 2A,
+    which is 2 for the right isosceles halves of a square).  Returns the count."""
     stack = np.empty(4096, np.int32)
     k = 0
     for r in range(roots.shape[0]):
@@ -65,7 +71,9 @@ def select_subsources(roots, node_area, node_edge, node_unshot_, node_child_star
             p = node_area[n] * (lum[0] * node_unshot_[n, 0] + lum[1] * node_unshot_[n, 1] + lum[2] * node_unshot_[n, 2])
             c = node_child_count[n]
             # compare with a rounding-level tolerance so rigid motions give the same cut
-            if c > 0 and (p > max_power * (1.0 + 1e-9) or node_edge[n] > max_edge * (1.0 + 1e-9)) \
+            L = node_edge[n]
+            thin = L * L > MAX_ASPECT * (1.0 + 1e-9) * 2.0 * node_area[n]
+            if c > 0 and (p > max_power * (1.0 + 1e-9) or L > max_edge * (1.0 + 1e-9) or thin) \
                     and sp + c <= stack.shape[0]:
                 for j in range(c - 1, -1, -1):
                     stack[sp] = node_children[node_child_start[n] + j]
