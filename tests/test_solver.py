@@ -160,12 +160,12 @@ def test_vertex_on_floor_of_closed_box_is_not_shadowed_by_the_wall_it_touches():
 
 
 def test_subsources_respect_the_aspect_and_power_guidelines():
-    # a 1:2 emitter: the cut must hold no subsource more elongated than 2 nor
-    # carrying more than 5 % of the emitted power (thesis §3.4)
+    # a 1:3 emitter: the cut must hold no subsource more elongated than a 2:1 rectangle's
+    # halves (L^2 / 2A <= 2.5) nor carrying more than 5 % of the emitted power (thesis §3.4)
     from radiosity_usd.kernels.shoot import node_unshot, select_subsources
     from radiosity_usd.meshing import LUMINANCE, build_receiver_mesh
 
-    pts = np.array([[0, 0, 1], [2, 0, 1], [2, 1, 1], [0, 1, 1], [-1, -1, 0], [3, -1, 0], [3, 2, 0], [-1, 2, 0]], float)
+    pts = np.array([[0, 0, 1], [3, 0, 1], [3, 1, 1], [0, 1, 1], [-1, -1, 0], [4, -1, 0], [4, 2, 0], [-1, 2, 0]], float)
     scene = scene_from_polygons(pts, [[0, 3, 2, 1], [4, 5, 6, 7]], reflectance=[[0.0] * 3, [0.5] * 3],
                                 emission=[[1.0] * 3, [0.0] * 3])
     m = build_receiver_mesh(scene, 0.05)
@@ -180,10 +180,10 @@ def test_subsources_respect_the_aspect_and_power_guidelines():
                           m.node_children, LUMINANCE, 0.05 * emitted, 1e9, out)
     cut = out[:k]
     assert k >= 20
-    assert np.isclose(m.node_area[cut].sum(), 2.0)  # the cut tiles the source
+    assert np.isclose(m.node_area[cut].sum(), 3.0)  # the cut tiles the source
     # every subsource is within the guidelines, or an element that cannot be split further
     # (longest-edge bisection keeps a thin triangle's shape: elements of thin inputs stay thin)
     aspect = m.node_edge[cut] ** 2 / (2 * m.node_area[cut])
     inner = m.node_child_count[cut] > 0
-    assert inner.any() and np.all(aspect[inner] <= 2.0 + 1e-9)
+    assert inner.any() and np.all(aspect[inner] <= 2.5 + 1e-9)
     assert np.max(m.node_area[cut] * (nu[cut] @ LUMINANCE)) <= 0.05 * emitted * (1 + 1e-9)

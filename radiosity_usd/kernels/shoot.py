@@ -21,8 +21,10 @@ from .bsp import bsp_occluded
 from .formfactor import MAX_POLY, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
 
-#: largest subsource aspect ratio (longest edge over the height on it), thesis §3.4
-MAX_ASPECT = 2.0
+#: largest subsource elongation, thesis §3.4 ("aspect ratio between 1/2 and 2"): a
+#: triangle's L^2 / 2A (longest edge over the height on it) is (r^2 + 1) / r for the
+#: halves of an r:1 rectangle, so rectangles up to 2:1 give 2.5
+MAX_ASPECT = 2.5
 
 #: depth of the per-vertex subsource stack; deeper descents stop refining
 STACK = 256
@@ -56,9 +58,8 @@ def select_subsources(roots, node_area, node_edge, node_unshot_, node_child_star
                       lum, max_power, max_edge, out):
     """Cut the patch's trees into subsources: descend while a node emits more than
     ``max_power`` (luminance W), is longer than ``max_edge`` (m), or is more
-    elongated than ``MAX_ASPECT`` (thesis §3.4: aspect ratio between 1/2 and 2;
-    a triangle's aspect is its longest edge over the height on it, L^2 / 2A,
-    which is 2 for the right isosceles halves of a square).  Returns the count."""
+    elongated than ``MAX_ASPECT`` (thesis §3.4: aspect ratio between 1/2 and 2,
+    measured on triangles as L^2 / 2A, see MAX_ASPECT).  Returns the count."""
     stack = np.empty(4096, np.int32)
     k = 0
     for r in range(roots.shape[0]):
