@@ -89,14 +89,6 @@ def mesh_bakes(scene: Scene, solution: Solution, exposure: float = 1.0) -> list:
     return out
 
 
-def file_sha256(path: str) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def _plain(d: dict) -> dict:
     """customLayerData takes str/int/float/bool only: drop None, cast numpy scalars."""
     out = {}
@@ -158,7 +150,7 @@ def bake(
     ``flatten`` output option (default False).
     The input is never modified; the output is written atomically.
     """
-    from .io.provenance import input_layers
+    from .io.provenance import file_sha256, input_layers
     from .io.usd_reader import read_stage
     from .io.usd_writer import write_bake
 
