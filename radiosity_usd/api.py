@@ -249,11 +249,4 @@ def _snapshot_writer(input_path, scene, settings, directory, every, keep_layers)
     return observe
 
 
-def radiance_range(result: BakeResult) -> tuple[float, float]:
-    r = result.solution.radiance[result.solution.mesh.vertex_receiver]
-    if r.size == 0:
-        return (0.0, 0.0)
-    return float(r.min()), float(r.max())
-
-
 __all__ = ["bake", "BakeResult", "Settings", "mesh_bakes"]

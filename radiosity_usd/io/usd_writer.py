@@ -273,7 +273,7 @@ def _author_bake_variants(layer: Sdf.Layer, stage: Usd.Stage, meshes: list[MeshB
         _set(surf, "inputs:specularColor", T.Color3f, Gf.Vec3f(0, 0, 0))
         _set(surf, "inputs:roughness", T.Float, 1.0)
         emissive = _set(surf, "inputs:emissiveColor", T.Color3f, Gf.Vec3f(0, 0, 0))
-        surf_out = Sdf.AttributeSpec(surf, "outputs:surface", T.Token)
+        Sdf.AttributeSpec(surf, "outputs:surface", T.Token)
         _set(reader, "info:id", T.Token, "UsdPrimvarReader_float3", variability=Sdf.VariabilityUniform)
         _set(reader, "inputs:varname", T.String, "displayColor")
         _set(reader, "inputs:fallback", T.Float3, Gf.Vec3f(0, 0, 0))
@@ -283,7 +283,6 @@ def _author_bake_variants(layer: Sdf.Layer, stage: Usd.Stage, meshes: list[MeshB
             composed_mat.AppendChild("DisplayColorReader").AppendProperty("outputs:result"))
         mat_out = Sdf.AttributeSpec(mat, "outputs:surface", T.Token)
         mat_out.connectionPathList.explicitItems.append(composed_mat.AppendChild("Surface").AppendProperty("outputs:surface"))
-        del surf_out
         # Variant opinions are weaker than the input's local ones (it is a sublayer of this
         # layer's stack), so per-mesh bindings in the variant would lose to the meshes' own
         # bindings.  One binding on the root, strongerThanDescendants, wins over every
