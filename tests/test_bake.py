@@ -293,3 +293,37 @@ def test_results_do_not_depend_on_thread_count_or_run(tmp_path):
     assert np.array_equal(outs[1], outs[2])  # the same input gives bitwise-identical output
     scale = np.abs(outs[0]).max()
     np.testing.assert_allclose(outs[0], outs[1], rtol=1e-9, atol=1e-12 * scale)
+
+
+def test_sphere_light_over_a_floor_matches_the_sphere_form_factor(tmp_path):
+    # a point facing a sphere of radius r whose centre is at distance d on its normal has
+    # F = (r / d)^2, so the floor under a SphereLight of radiance L has B = rho pi L (r / d)^2
+    from pxr import Gf, Sdf, UsdLux, UsdShade
+
+    r, d, le, rho = 0.2, 1.5, 4.0, 0.5
+    stage = Usd.Stage.CreateNew(str(tmp_path / "s.usda"))
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    world = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(world.GetPrim())
+    floor = UsdGeom.Mesh.Define(stage, "/World/Floor")
+    floor.CreatePointsAttr([Gf.Vec3f(-1, -1, 0), Gf.Vec3f(1, -1, 0), Gf.Vec3f(1, 1, 0), Gf.Vec3f(-1, 1, 0)])
+    floor.CreateFaceVertexCountsAttr([4])
+    floor.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    floor.CreateSubdivisionSchemeAttr(UsdGeom.Tokens.none)
+    floor.CreateDisplayColorAttr([Gf.Vec3f(rho, rho, rho)])
+    s = UsdLux.SphereLight.Define(stage, "/World/Bulb")
+    s.CreateRadiusAttr(r)
+    s.CreateIntensityAttr(le)
+    s.AddTranslateOp().Set(Gf.Vec3d(0, 0, d))
+    stage.GetRootLayer().Save()
+    res = bake(tmp_path / "s.usda", tmp_path / "o.usda", Settings(max_edge=0.5, tolerance=1e-9))
+    m = res.solution.mesh
+    pos = m.ref_points[m.vertex_point]
+    centre = np.nonzero(m.vertex_receiver & np.all(np.abs(pos[:, :2]) < 1e-12, axis=1))[0]
+    assert centre.size == 1
+    expected = rho * math.pi * le * (r / d) ** 2
+    # the 128-face tessellation has the sphere's area; its silhouette seen from nearby
+    # leaves its projected solid angle about 1 % short of the sphere's (reader docstring)
+    got = res.solution.radiosity[centre[0], 0]
+    assert got == pytest.approx(expected, rel=0.015) and got < expected

@@ -790,12 +790,12 @@ def test_invisible_light_is_skipped(tmp_path):
 
 def test_other_light_types_warn_once_and_are_ignored(tmp_path):
     stage, _ = new_stage(tmp_path)
-    UsdLux.SphereLight.Define(stage, "/Sphere")
     UsdLux.DistantLight.Define(stage, "/Sun")
     UsdLux.DomeLight.Define(stage, "/Dome")
+    UsdLux.PortalLight.Define(stage, "/Portal")
     scene = read_stage(stage)
     assert scene.lights == [] and scene.n_faces == 0
-    for path in ("/Sphere", "/Sun", "/Dome"):
+    for path in ("/Portal", "/Sun", "/Dome"):
         assert sum(w.startswith(path + ":") and "ignored" in w for w in scene.warnings) == 1
 
 
@@ -850,7 +850,7 @@ def test_composition_errors_become_warnings(tmp_path):
 
 def test_warnings_are_logged_one_line_each(tmp_path, caplog):
     stage, _ = new_stage(tmp_path)
-    UsdLux.SphereLight.Define(stage, "/Sphere")
+    UsdLux.DistantLight.Define(stage, "/Sun")
     with caplog.at_level(logging.WARNING, logger="radiosity_usd"):
         scene = read_stage(stage)
     assert scene.warnings and [r.getMessage() for r in caplog.records if r.name == "radiosity_usd"] == scene.warnings
@@ -882,13 +882,14 @@ EXPECTED = {
     "metersPerUnit_mix.usda": dict(meshes=0, faces=0, lights=0),
     "upAxis_Z.usda": dict(meshes=0, faces=0, lights=0),
     "animated_cube_translation.usda": dict(meshes=1, faces=6, lights=0),
-    "ExternalReferenceBadTargetTest.usda": dict(meshes=2, faces=65, lights=0, ignored_lights=3),
+    # 3 SphereLights, each tessellated into 128 faces (16 around, 8 rings)
+    "ExternalReferenceBadTargetTest.usda": dict(meshes=2, faces=65 + 3 * 128, lights=3, ignored_lights=0),
     "vehicleVariants.usda": dict(meshes=6, faces=1988, lights=0),
     "Teapot.usd": dict(meshes=1, faces=1236, lights=0),
     "standard_shader_ball_scene.usda": dict(meshes=12, faces=7998 + 5, lights=5),
     "testUsdImagingGLFaceVarying.usda": dict(meshes=2, faces=27 - 3, lights=0),  # 3 hole faces
     "leftHanded.usda": dict(meshes=1, faces=36, lights=0),
-    "torch.usda": dict(meshes=1, faces=50, lights=0, ignored_lights=1),
+    "torch.usda": dict(meshes=1, faces=50 + 128, lights=1, ignored_lights=0),  # its SphereLight
     "mxLights.usda": dict(meshes=0, faces=1, lights=1, ignored_lights=2),  # DiskLight read, 2 DistantLights
     # 35 mesh occurrences minus 6 invisible, 3 guide and 3 proxy ones
     "cubeSbdv_instanced.usda": dict(meshes=35 - 6 - 3 - 3, faces=6 * (35 - 6 - 3 - 3), lights=0),
@@ -935,7 +936,7 @@ def test_corpus_entry_with_clamping(entry):
         assert scene.n_faces == exp["faces"]
         assert len(scene.lights) == exp["lights"]
         if "ignored_lights" in exp:
-            assert sum("is ignored (only RectLight and DiskLight" in w for w in scene.warnings) == exp["ignored_lights"]
+            assert sum("is ignored (only Rect, Disk, Sphere and Cylinder" in w for w in scene.warnings) == exp["ignored_lights"]
         if "emitting_faces" in exp:
             assert lit == exp["emitting_faces"]
     if name in AT_MOST:
@@ -978,3 +979,53 @@ def test_corpus_chess_set_is_left_handed_and_large():
     assert all(m.subdivision_scheme == "catmullClark" for m in scene.meshes)
     assert sum(m.flip_winding for m in scene.meshes) >= 13
     assert sum(w.startswith("composition error") for w in scene.warnings) == 19
+
+
+def _light_stage(tmp_path, define):
+    from pxr import Gf
+
+    stage = Usd.Stage.CreateNew(str(tmp_path / "l.usda"))
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageUpAxis(stage, UsdGeom.Tokens.z)
+    floor = UsdGeom.Mesh.Define(stage, "/World/Floor")
+    floor.CreatePointsAttr([Gf.Vec3f(-3, -3, 0), Gf.Vec3f(3, -3, 0), Gf.Vec3f(3, 3, 0), Gf.Vec3f(-3, 3, 0)])
+    floor.CreateFaceVertexCountsAttr([4])
+    floor.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    define(stage)
+    stage.GetRootLayer().Save()
+    return tmp_path / "l.usda"
+
+
+def test_sphere_and_cylinder_lights_become_outward_polygons_of_the_same_area(tmp_path):
+    import math
+
+    from pxr import Gf, UsdLux
+
+    def define(stage):
+        s = UsdLux.SphereLight.Define(stage, "/World/Sphere")
+        s.CreateRadiusAttr(0.25)
+        s.CreateIntensityAttr(3.0)
+        s.AddTranslateOp().Set(Gf.Vec3d(0, 0, 2))
+        c = UsdLux.CylinderLight.Define(stage, "/World/Tube")
+        c.CreateRadiusAttr(0.1)
+        c.CreateLengthAttr(1.2)
+        c.CreateIntensityAttr(2.0)
+        c.CreateNormalizeAttr(True)
+        c.AddTranslateOp().Set(Gf.Vec3d(1, 0, 1))
+
+    scene = read_stage(_light_stage(tmp_path, define))
+    from radiosity_usd.geometry import newell_normal, polygon_area
+
+    for li, (centre, area, le) in enumerate(((np.array([0, 0, 2.0]), 4 * math.pi * 0.25**2, 3.0),
+                                             (None, 2 * math.pi * 0.1 * 1.2, None))):
+        info = scene.lights[li]
+        faces = range(info.face_start, info.face_stop)
+        polys = [scene.points[scene.face_vertices[scene.face_offsets[f]:scene.face_offsets[f + 1]]] for f in faces]
+        assert sum(polygon_area(p) for p in polys) == pytest.approx(area, rel=1e-6)  # float32 attributes
+        for p in polys:
+            c = p.mean(axis=0)
+            axis_point = centre if centre is not None else np.array([c[0], 0.0, 1.0])
+            assert np.dot(newell_normal(p), c - axis_point) > 0  # emits outward
+        e = scene.face_emission[info.face_start]
+        expected = le if le is not None else 2.0 / area  # normalize divides by the area
+        np.testing.assert_allclose(e, expected, rtol=1e-6)

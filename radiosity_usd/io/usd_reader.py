@@ -22,7 +22,8 @@ Reading rules, in the order they are applied:
   mesh and on its ``materialBind`` GeomSubsets; a UsdPreviewSurface gives
   ``diffuseColor`` (reflectance) and ``emissiveColor`` (radiance, W sr^-1 m^-2);
   otherwise ``primvars:displayColor`` (per-face mean) or ``DEFAULT_REFLECTANCE``;
-* lights: ``RectLight`` and ``DiskLight`` become emitting polygons facing their
+* lights: ``RectLight`` and ``DiskLight`` (and ``SphereLight`` / ``CylinderLight``, tessellated
+  into outward-facing polygons of the same area) become emitting polygons facing their
   local -Z; other light types are reported and ignored;
 * ``RadiosityAPI`` (schemas/schema.usda), applied to a prim, covers the meshes and
   lights of the prim and of all its descendants: ``radiosity:exclude = true``
@@ -459,6 +460,10 @@ class _StageReader:
             return "RectLight"
         if prim.IsA(UsdLux.DiskLight):
             return "DiskLight"
+        if prim.IsA(UsdLux.SphereLight):
+            return "SphereLight"
+        if prim.IsA(UsdLux.CylinderLight):
+            return "CylinderLight"
         if is_mesh:
             self.warn(
                 f"{path}: MeshLightAPI emission is ignored (use an emissiveColor material); "
@@ -466,7 +471,7 @@ class _StageReader:
             )
         else:
             kind = prim.GetTypeName() or "untyped light"
-            self.warn(f"{path}: {kind} is ignored (only RectLight and DiskLight become emitters)")
+            self.warn(f"{path}: {kind} is ignored (only Rect, Disk, Sphere and Cylinder lights become emitters)")
         return None
 
     @staticmethod
@@ -866,7 +871,7 @@ class _StageReader:
             local = np.array(
                 [[-w / 2, -h / 2, 0.0], [-w / 2, h / 2, 0.0], [w / 2, h / 2, 0.0], [w / 2, -h / 2, 0.0]]
             )
-        else:
+        elif light_type == "DiskLight":
             lux = UsdLux.DiskLight(prim)
             r = self._light_size(prim, "radius", lux.GetRadiusAttr())
             n = self.disk_segments
@@ -874,6 +879,17 @@ class _StageReader:
             R = r * math.sqrt(2.0 * math.pi / (n * math.sin(2.0 * math.pi / n)))
             angle = -2.0 * math.pi * np.arange(n) / n
             local = np.stack([R * np.cos(angle), R * np.sin(angle), np.zeros(n)], axis=1)
+        elif light_type == "SphereLight":
+            lux = UsdLux.SphereLight(prim)
+            r = self._light_size(prim, "radius", lux.GetRadiusAttr())
+            local, faces = _tessellated_sphere(r, self.disk_segments)
+        else:
+            lux = UsdLux.CylinderLight(prim)
+            r = self._light_size(prim, "radius", lux.GetRadiusAttr())
+            length = self._light_size(prim, "length", lux.GetLengthAttr())
+            local, faces = _tessellated_cylinder(r, length, self.disk_segments)
+        if light_type in ("RectLight", "DiskLight"):
+            faces = [list(range(local.shape[0]))]
         if prim.HasAPI(UsdLux.ShapingAPI):
             self.warn(f"{path}: ShapingAPI (cone, focus, IES) is ignored; the light is read as Lambertian")
         if light_type == "RectLight":
@@ -883,9 +899,9 @@ class _StageReader:
 
         world_from_local = self.world_from_local(prim)
         if np.linalg.det(world_from_local[:3, :3]) < 0.0:
-            local = local[::-1].copy()  # a mirror flips the right-hand normal; restore "front = emitting side"
+            faces = [f[::-1] for f in faces]  # a mirror flips the right-hand normal; restore "front = emitting side"
         world = _transform_points(local, world_from_local) * self.mpu
-        area = polygon_area(world) if np.all(np.isfinite(world)) else float("nan")
+        area = (sum(polygon_area(world[f]) for f in faces) if np.all(np.isfinite(world)) else float("nan"))
         if not (area > 0.0 and math.isfinite(area)):
             self.warn(f"{path}: {light_type} has zero or undefined area ({area:g} m^2); skipped")
             return None
@@ -911,19 +927,20 @@ class _StageReader:
                 f"{path}: {light_type} radiance {radiance.tolist()} is negative or not finite; "
                 "check inputs:intensity, exposure and color"
             )
-        n = local.shape[0]
+        nf = len(faces)
+        tris = [np.stack([np.full(len(f) - 2, f[0]), f[1:-1], f[2:]], axis=1) for f in map(np.asarray, faces)]
         return _Block(
             points=world,
             local_points=local,
-            counts=np.array([n], dtype=np.int64),
-            vertices=np.arange(n, dtype=np.int64),
+            counts=np.array([len(f) for f in faces], dtype=np.int64),
+            vertices=np.concatenate([np.asarray(f, dtype=np.int64) for f in faces]),
             kind=FACE_KIND_LIGHT,
-            source_index=np.zeros(1, dtype=np.int64),
-            reflectance=np.zeros((1, 3)),
-            emission=radiance.reshape(1, 3),
-            double_sided=np.zeros(1, dtype=bool),
-            triangles=np.stack([np.zeros(n - 2), np.arange(1, n - 1), np.arange(2, n)], axis=1).astype(np.int64),
-            triangle_face=np.zeros(n - 2, dtype=np.int64),
+            source_index=np.arange(nf, dtype=np.int64),
+            reflectance=np.zeros((nf, 3)),
+            emission=np.tile(radiance.reshape(1, 3), (nf, 1)),
+            double_sided=np.zeros(nf, dtype=bool),
+            triangles=np.concatenate(tris).astype(np.int64),
+            triangle_face=np.repeat(np.arange(nf), [len(f) - 2 for f in faces]).astype(np.int64),
             max_edge=opts.max_edge,
             min_area=opts.min_area,
         )
@@ -981,3 +998,42 @@ class _StageReader:
         )
         scene.validate()
         return scene
+
+
+def _tessellated_sphere(r: float, segments: int):
+    """A UV sphere (``segments // 2`` around, half as many rings: 128 faces for the
+    default 32) whose faces' outward right-hand normals point away from the centre,
+    scaled so its area, hence its emitted power, is the sphere's 4 pi r^2.  Seen from
+    a point, its projected solid angle is then within about 1 % of the sphere's
+    (1.1 % short at 7.5 radii for 128 faces: tests/test_bake.py)."""
+    n_lon = max(segments // 2, 8)
+    n_lat = max(n_lon // 2, 4)
+    pts = [(0.0, 0.0, 1.0)]
+    for i in range(1, n_lat):
+        th = math.pi * i / n_lat
+        for j in range(n_lon):
+            ph = 2.0 * math.pi * j / n_lon
+            pts.append((math.sin(th) * math.cos(ph), math.sin(th) * math.sin(ph), math.cos(th)))
+    pts.append((0.0, 0.0, -1.0))
+    pts = np.array(pts)
+    ring = lambda i, j: 1 + (i - 1) * n_lon + (j % n_lon)  # noqa: E731
+    faces = [[0, ring(1, j), ring(1, j + 1)] for j in range(n_lon)]
+    for i in range(1, n_lat - 1):
+        faces += [[ring(i, j), ring(i + 1, j), ring(i + 1, j + 1), ring(i, j + 1)] for j in range(n_lon)]
+    last = len(pts) - 1
+    faces += [[ring(n_lat - 1, j), last, ring(n_lat - 1, j + 1)] for j in range(n_lon)]
+    unit_area = sum(polygon_area(pts[f]) for f in faces)
+    return pts * (r * math.sqrt(4.0 * math.pi / unit_area)), faces
+
+
+def _tessellated_cylinder(r: float, length: float, segments: int):
+    """The side of a cylinder along local X (UsdLux: no light from the end caps), as
+    ``segments`` outward-facing quads whose area equals 2 pi r length."""
+    n = max(segments, 8)
+    # a regular n-gon prism side has perimeter 2 n sin(pi/n) R; match 2 pi r
+    R = r * math.pi / (n * math.sin(math.pi / n))
+    ang = 2.0 * math.pi * np.arange(n) / n
+    ring = np.stack([np.cos(ang) * R, np.sin(ang) * R], axis=1)
+    pts = np.concatenate([np.c_[np.full(n, -length / 2), ring], np.c_[np.full(n, length / 2), ring]])
+    faces = [[j, (j + 1) % n, n + (j + 1) % n, n + j] for j in range(n)]
+    return pts, faces
