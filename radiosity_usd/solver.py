@@ -32,7 +32,7 @@ from .errors import SolverError
 from .kernels.hemicube import hemicube_frame, render_hemicubes
 from .kernels.shoot import count_front, gather_to_elements, node_unshot, select_subsources, shoot, shoot_hemicubes
 from .meshing import LUMINANCE, ReceiverMesh, build_receiver_mesh
-from .scene import FACE_KIND_LIGHT, FACE_KIND_SURFACE, Scene
+from .scene import FACE_KIND_LIGHT, Scene
 
 
 #: values of ``Settings.visibility``

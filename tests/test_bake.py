@@ -298,7 +298,7 @@ def test_results_do_not_depend_on_thread_count_or_run(tmp_path):
 def test_sphere_light_over_a_floor_matches_the_sphere_form_factor(tmp_path):
     # a point facing a sphere of radius r whose centre is at distance d on its normal has
     # F = (r / d)^2, so the floor under a SphereLight of radiance L has B = rho pi L (r / d)^2
-    from pxr import Gf, Sdf, UsdLux, UsdShade
+    from pxr import Gf, UsdLux
 
     r, d, le, rho = 0.2, 1.5, 4.0, 0.5
     stage = Usd.Stage.CreateNew(str(tmp_path / "s.usda"))

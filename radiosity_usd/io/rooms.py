@@ -19,7 +19,6 @@ so no two faces ever overlap in a plane.
 
 from __future__ import annotations
 
-import math
 import os
 import pathlib
 

@@ -50,7 +50,6 @@ import math
 import os
 import re
 from dataclasses import dataclass, replace
-from pathlib import Path
 
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade
