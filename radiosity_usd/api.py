@@ -117,12 +117,6 @@ def resolve_bake_settings(input_path: str, overrides: dict | None = None) -> tup
 
     stage_values = read_stage_settings(input_path)
     resolved = resolve_settings(stage_values, dict(overrides or {}))
-    method = resolved.get("method") or "analytic"
-    if method != "analytic":
-        raise SchemaError(
-            f"{getattr(stage_values, 'prim_path', None) or 'settings'}: method {method!r} is a form-factor "
-            "estimator for diagnostics; the bake uses the analytic (hybrid) method"
-        )
     names = {f.name for f in fields(Settings)}
     settings = Settings(**{k: v for k, v in resolved.items() if k in names and v is not None})
     return settings, resolved, getattr(stage_values, "prim_path", None)
@@ -211,7 +205,8 @@ def bake(
             }
         )
     }
-    write_bake(input_path, output_path, meshes, custom_layer_data=layer_data, flatten=flatten)
+    write_bake(input_path, output_path, meshes, custom_layer_data=layer_data, flatten=flatten,
+               color_space=scene.color_space, time_code=scene.time_code)
     stats["time_write_s"] = time.perf_counter() - t_solve
     stats["time_total_s"] = time.perf_counter() - t0
     return BakeResult(scene=scene, solution=solution, output_path=output_path, stats=stats)

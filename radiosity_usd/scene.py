@@ -125,12 +125,30 @@ class Scene:
     (``radiosity:minElementArea``), NaN where not authored.  ``None`` at
     construction means "all NaN"."""
 
+    textures: list = field(default_factory=list)
+    """Decoded ``UsdUVTexture`` images feeding ``diffuseColor``
+    (:class:`radiosity_usd.io.textures.Texture`), indexed by ``face_texture``."""
+    face_texture: np.ndarray | None = None
+    """(F,) int32 texture giving the face's reflectance, -1 for none; a textured
+    face's ``face_reflectance`` holds the texture's mean.  ``None``: all -1."""
+    corner_st: np.ndarray | None = None
+    """(C, 2) float64 texture coordinates per face corner (aligned with
+    ``face_vertices``; the primvar the face's texture reads), NaN where none.
+    ``None``: all NaN."""
+    color_space: str = "lin_rec709_scene"
+    """The working colour space (an OpenUSD colour-space name): every colour of
+    the Scene is linear in it, and the bake is written in it."""
+
     def __post_init__(self) -> None:
         F = self.n_faces
         if self.face_max_edge is None:
             self.face_max_edge = np.full(F, np.nan)
         if self.face_min_area is None:
             self.face_min_area = np.full(F, np.nan)
+        if self.face_texture is None:
+            self.face_texture = np.full(F, -1, np.int32)
+        if self.corner_st is None:
+            self.corner_st = np.full((int(self.face_offsets[-1]) if F >= 0 else 0, 2), np.nan)
 
     # ----------------------------------------------------------------- queries
     @property
@@ -169,10 +187,14 @@ class Scene:
             ("face_double_sided", np.bool_),
             ("face_max_edge", np.float64),
             ("face_min_area", np.float64),
+            ("face_texture", np.int32),
         ):
             _expect(getattr(self, name), (F,), dt, name)
         _expect(self.face_reflectance, (F, 3), np.float64, "face_reflectance")
         _expect(self.face_emission, (F, 3), np.float64, "face_emission")
+        _expect(self.corner_st, (self.face_vertices.shape[0], 2), np.float64, "corner_st")
+        if F and (self.face_texture.min() < -1 or self.face_texture.max() >= len(self.textures)):
+            raise SceneError("Scene.face_texture indexes past Scene.textures")
         T = self.triangles.shape[0]
         _expect(self.triangles, (T, 3), np.int32, "triangles")
         _expect(self.triangle_face, (T,), np.int32, "triangle_face")

@@ -33,6 +33,7 @@ from .kernels.hemicube import hemicube_frame, render_hemicubes
 from .kernels.shoot import count_front, gather_to_elements, node_unshot, select_subsources, shoot, shoot_hemicubes
 from .meshing import LUMINANCE, ReceiverMesh, build_receiver_mesh
 from .scene import FACE_KIND_LIGHT, Scene
+from .surface_values import apply_textures
 
 
 #: values of ``Settings.visibility``
@@ -238,6 +239,7 @@ def solve(scene: Scene, settings: Settings | None = None, *, progress=None, obse
         max_subsource_power=settings.max_subsource_power,
         min_area=settings.area_threshold,
     )
+    apply_textures(scene, mesh)
     t_mesh = time.perf_counter()
     bsp = build_occluders(scene, settings.bsp_seed)
     t_bsp = time.perf_counter()

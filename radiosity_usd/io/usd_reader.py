@@ -54,7 +54,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade
 
-from ..color import blackbody_rgb
+from ..color import DEFAULT_COLOR_SPACE, blackbody_rgb, color_space, convert_color
 from ..errors import RadiosityError, SceneError, SchemaError
 from ..geometry import polygon_area, triangulate_faces
 from ..scene import (
@@ -165,6 +165,7 @@ class _Surface:
     diffuse: np.ndarray  # (3,)
     emission: np.ndarray  # (3,)
     diffuse_primvar: str | None = None  # diffuseColor comes from a UsdPrimvarReader of this primvar
+    diffuse_texture: int | None = None  # diffuseColor comes from Scene.textures[diffuse_texture]
 
 
 @dataclass(frozen=True)
@@ -194,6 +195,8 @@ class _Block:
     triangle_face: np.ndarray  # local to the block's faces
     max_edge: float = float("nan")  # metres, for every face of the block
     min_area: float = float("nan")  # square metres, for every face of the block
+    texture: np.ndarray | None = None  # (faces,) int32 into Scene.textures, -1 none; None: all -1
+    corner_st: np.ndarray | None = None  # (corners, 2) texture coordinates; None: all NaN
 
 
 def _as_rgb(value) -> np.ndarray | None:
@@ -237,6 +240,10 @@ class _StageReader:
         self._surfaces: dict[str, _Surface | None] = {}
         self._xform_times: dict[Sdf.Path, float | None] = {}
         self._options: dict[Sdf.Path, _PrimOptions] = {}
+        self._cs_cache = Usd.ColorSpaceHashCache()
+        self.working = self._working_space()
+        self.textures: list = []
+        self._texture_keys: dict[tuple, int | None] = {}
 
     # ------------------------------------------------------------- plumbing
     def warn(self, message: str) -> None:
@@ -285,6 +292,41 @@ class _StageReader:
                 best = up if best is None else min(best, up)
         self._xform_times[path] = best
         return best
+
+    def _working_space(self) -> str:
+        """The stage's colour space: ``colorSpace:name`` in effect on the default prim
+        (UsdColorSpaceAPI), else OpenUSD's default, linear Rec.709."""
+        prim = self.stage.GetDefaultPrim()
+        name = ""
+        if prim:
+            name = str(Usd.ColorSpaceAPI.ComputeColorSpaceName(prim, self._cs_cache) or "")
+        if not name:
+            return DEFAULT_COLOR_SPACE
+        try:
+            space = color_space(name)
+        except RadiosityError as exc:
+            raise SceneError(f"{prim.GetPath()}: colorSpace:name: {exc}") from None
+        if space.is_data:
+            self.warn(f"{prim.GetPath()}: colorSpace:name {name!r} is not a colour space; "
+                      f"computing in {DEFAULT_COLOR_SPACE}")
+            return DEFAULT_COLOR_SPACE
+        return name
+
+    def attr_color_space(self, attr: Usd.Attribute) -> str:
+        """The colour space an attribute's colours are authored in (its metadata, else inherited)."""
+        name = str(Usd.ColorSpaceAPI.ComputeColorSpaceName(attr, self._cs_cache) or "")
+        return name or DEFAULT_COLOR_SPACE
+
+    def to_working(self, rgb, attr: Usd.Attribute) -> np.ndarray:
+        """Colours read from ``attr`` as linear colours of the working space."""
+        rgb = np.asarray(rgb, dtype=np.float64)
+        src = self.attr_color_space(attr)
+        if src == self.working:
+            return rgb
+        try:
+            return convert_color(rgb, src, self.working)
+        except RadiosityError as exc:
+            raise SceneError(f"{attr.GetPath()}: {exc}") from None
 
     @staticmethod
     def _has_default(attr: Usd.Attribute) -> bool:
@@ -558,8 +600,11 @@ class _StageReader:
             reflectance = np.zeros((n_authored, 3))
             emission = np.zeros((n_authored, 3))
             material_paths: tuple[str, ...] = ()
+            face_texture, st_authored = np.full(n_authored, -1, np.int32), None
         else:
-            reflectance, emission, material_paths = self._mesh_materials(prim, mesh, counts, indices, n_pts)
+            reflectance, emission, material_paths, face_texture, st_authored = self._mesh_materials(
+                prim, mesh, counts, indices, n_pts
+            )
             emission = emission * opts.emission_scale
         double_sided = bool(self.get(mesh.GetDoubleSidedAttr()))
         scheme = self.get(mesh.GetSubdivisionSchemeAttr())
@@ -591,6 +636,8 @@ class _StageReader:
             triangle_face=triangle_face,
             max_edge=opts.max_edge,
             min_area=opts.min_area,
+            texture=face_texture[kept],
+            corner_st=None if st_authored is None else st_authored[source_corner],
         )
         return block, info
 
@@ -617,8 +664,10 @@ class _StageReader:
 
     def _mesh_materials(
         self, prim: Usd.Prim, mesh: UsdGeom.Mesh, counts: np.ndarray, indices: np.ndarray, n_pts: int
-    ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...]]:
-        """Per authored face: reflectance (F, 3), emission (F, 3), and the bound material paths."""
+    ) -> tuple[np.ndarray, np.ndarray, tuple[str, ...], np.ndarray, np.ndarray | None]:
+        """Per authored face: reflectance (F, 3), emission (F, 3), the bound material
+        paths, the texture (F,) int32 (-1 none) and per authored corner the texture
+        coordinates (C, 2) (None when no face is textured)."""
         path = str(prim.GetPath())
         F = counts.shape[0]
         materials: list[UsdShade.Material] = []
@@ -652,6 +701,8 @@ class _StageReader:
 
         reflectance = np.empty((F, 3), dtype=np.float64)
         emission = np.zeros((F, 3), dtype=np.float64)
+        face_texture = np.full(F, -1, dtype=np.int32)
+        corner_st: np.ndarray | None = None
         unresolved = assign < 0
         primvar_cache: dict[str, np.ndarray | None] = {}
 
@@ -677,6 +728,20 @@ class _StageReader:
                     label = f"material {material.GetPath()} (primvars:{surface.diffuse_primvar})"
             reflectance[faces] = self._check_reflectance(diffuse, path, label)
             emission[faces] = self._check_emission(surface.emission, path, label)
+            if surface.diffuse_texture is not None:
+                tex = self.textures[surface.diffuse_texture]
+                st = self._primvar_per_corner(prim, tex.primvar, counts, indices, n_pts)
+                if st is None:
+                    self.warn(
+                        f"{path}: texture {tex.path} ({tex.label}) reads primvars:{tex.primvar}, which the mesh "
+                        "does not have (or cannot be used); its faces take the texture's mean colour"
+                    )
+                else:
+                    if corner_st is None:
+                        corner_st = np.full((indices.shape[0], 2), np.nan)
+                    corner_faces = np.repeat(faces, counts)
+                    corner_st[corner_faces] = st[corner_faces]
+                    face_texture[faces] = surface.diffuse_texture
 
         if unresolved.any():
             display = primvar_faces("displayColor")
@@ -684,7 +749,7 @@ class _StageReader:
                 reflectance[unresolved] = self._check_reflectance(display[unresolved], path, "primvars:displayColor")
             else:
                 reflectance[unresolved] = DEFAULT_REFLECTANCE
-        return reflectance, emission, tuple(str(m.GetPath()) for m in materials)
+        return reflectance, emission, tuple(str(m.GetPath()) for m in materials), face_texture, corner_st
 
     def _check_reflectance(self, rho: np.ndarray, prim_path: str, source: str) -> np.ndarray:
         rho = np.asarray(rho, dtype=np.float64)
@@ -734,11 +799,13 @@ class _StageReader:
             )
         else:
             notes: list[str] = []
-            diffuse, primvar = self._preview_input(shader, "diffuseColor", notes)
-            emission, _ = self._preview_input(shader, "emissiveColor", notes)
+            diffuse, primvar, texture = self._preview_input(shader, "diffuseColor", notes, key)
+            emission, _, _ = self._preview_input(shader, "emissiveColor", notes, key, textures=False)
             if notes:
                 self.warn(f"material {key}: {'; '.join(notes)}")
-            surface = _Surface(diffuse=diffuse, emission=emission, diffuse_primvar=primvar)
+            if texture is not None:
+                diffuse = self.textures[texture].mean()
+            surface = _Surface(diffuse=diffuse, emission=emission, diffuse_primvar=primvar, diffuse_texture=texture)
         self._surfaces[key] = surface
         return surface
 
@@ -761,22 +828,28 @@ class _StageReader:
                 found.append(f"{ctx}: {self._describe_shader(UsdShade.Shader(info.source.GetPrim()))}")
         return "found " + ", ".join(found) if found else "none connected"
 
-    def _preview_input(self, shader: UsdShade.Shader, name: str, notes: list[str]) -> tuple[np.ndarray, str | None]:
-        """Value of a UsdPreviewSurface colour input, following connections.
+    def _preview_input(
+        self, shader: UsdShade.Shader, name: str, notes: list[str], material: str = "", *, textures: bool = True
+    ) -> tuple[np.ndarray, str | None, int | None]:
+        """Value of a UsdPreviewSurface colour input, following connections, as a
+        linear colour of the working space.
 
-        Returns (rgb, primvar): ``primvar`` names the primvar a UsdPrimvarReader
-        feeding the input reads (the caller uses it when the mesh has it).
+        Returns (rgb, primvar, texture): ``primvar`` names the primvar a
+        UsdPrimvarReader feeding the input reads (the caller uses it when the
+        mesh has it); ``texture`` indexes ``self.textures`` when a readable
+        UsdUVTexture feeds it (``rgb`` is then the texture's fallback value).
         """
         default = np.array(PREVIEW_SURFACE_DEFAULTS[name], dtype=np.float64)
         inp = shader.GetInput(name)
         if not inp:
-            return default, None
-        own = _as_rgb(self.get(inp.GetAttr()))
+            return default, None, None
+        own_raw = _as_rgb(self.get(inp.GetAttr()))
+        own = None if own_raw is None else self.to_working(own_raw, inp.GetAttr())
         for attr in inp.GetValueProducingAttributes():
             if UsdShade.Input.IsInput(attr):
                 value = _as_rgb(self.get(attr))
                 if value is not None:
-                    return value, None
+                    return self.to_working(value, attr), None, None
                 continue
             node = UsdShade.Shader(attr.GetPrim())
             node_id = node.GetShaderId() or ""
@@ -784,29 +857,188 @@ class _StageReader:
             fallback = _as_rgb(self.get(fallback_input.GetAttr())) if fallback_input else None
             if fallback is not None and not fallback_input.GetAttr().HasAuthoredValue():
                 fallback = None
+            if fallback is not None:
+                fallback = self.to_working(fallback, fallback_input.GetAttr())
             if node_id.startswith(_PRIMVAR_READER_PREFIX):
                 varname_input = node.GetInput("varname")
                 varname = self.get(varname_input.GetAttr()) if varname_input else None
                 value = fallback if fallback is not None else own if own is not None else default
-                return value, (str(varname) if varname else None)
+                return value, (str(varname) if varname else None), None
             if fallback is not None:
                 value, used = fallback, "its inputs:fallback"
             elif own is not None:
                 value, used = own, f"the authored inputs:{name}"
             else:
                 value, used = default, "the UsdPreviewSurface default"
+            if node_id == "UsdUVTexture" and textures:
+                channel = attr.GetBaseName()
+                texture, reason = self._uv_texture(node, channel, material)
+                if texture is not None:
+                    if isinstance(texture, np.ndarray):  # st not connected: one colour
+                        return texture, None, None
+                    return value, None, texture
+                notes.append(f"inputs:{name}: texture {reason}; using {used} {value.tolist()}")
+                return value, None, None
             kind = f"texture {node.GetPath()}" if "Texture" in node_id else f"shader {node.GetPath()}"
             notes.append(
                 f"inputs:{name} is connected to {kind} ({node_id or self._describe_shader(node)}), "
                 f"which is not evaluated; using {used} {value.tolist()}"
             )
-            return value, None
-        return (own if own is not None else default), None
+            return value, None, None
+        return (own if own is not None else default), None, None
 
-    def _primvar_per_face(
-        self, prim: Usd.Prim, name: str, counts: np.ndarray, indices: np.ndarray, n_pts: int
+    def _uv_texture(self, node: UsdShade.Shader, channel: str, material: str):
+        """Read the UsdUVTexture ``node`` feeding a colour through output ``channel``.
+
+        Returns (texture, reason): ``texture`` is an index into ``self.textures``,
+        or an (3,) colour when its ``st`` is a constant, or None with ``reason``
+        saying (with the file name) why it could not be used.
+        """
+        from .textures import TextureReadError, load_texture
+
+        def val(input_name, fallback):
+            i = node.GetInput(input_name)
+            if not i:
+                return fallback
+            v = self.get(i.GetAttr())
+            return fallback if v is None else v
+
+        file_input = node.GetInput("file")
+        asset = self.get(file_input.GetAttr()) if file_input else None
+        if asset is None or not getattr(asset, "path", ""):
+            return None, f"{node.GetPath()} has no inputs:file"
+        resolved = asset.resolvedPath or ""
+        shown = asset.path
+        file_space = None
+        if file_input.GetAttr().HasColorSpace():
+            file_space = str(file_input.GetAttr().GetColorSpace()) or None
+        st_primvar, transform, constant_st = self._st_source(node)
+        channel = channel if channel in ("rgb", "r", "g", "b", "a") else "rgb"
+        key = (resolved or shown, str(val("sourceColorSpace", "auto")), file_space, channel,
+               tuple(np.asarray(val("scale", (1, 1, 1, 1)), float).ravel()),
+               tuple(np.asarray(val("bias", (0, 0, 0, 0)), float).ravel()),
+               str(val("wrapS", "useMetadata")), str(val("wrapT", "useMetadata")),
+               st_primvar, None if transform is None else tuple(transform.ravel()))
+        if key not in self._texture_keys:
+            index = None
+            if not resolved:
+                reason = f"file {shown} ({node.GetPath()}) not found"
+            else:
+                try:
+                    tex = load_texture(
+                        resolved,
+                        label=str(node.GetPath()),
+                        source_color_space=str(val("sourceColorSpace", "auto")),
+                        file_space_override=file_space,
+                        working_space=self.working,
+                        scale=np.asarray(val("scale", (1, 1, 1, 1)), float).ravel(),
+                        bias=np.asarray(val("bias", (0, 0, 0, 0)), float).ravel(),
+                        channels=channel,
+                        wrap_s=str(val("wrapS", "useMetadata")),
+                        wrap_t=str(val("wrapT", "useMetadata")),
+                        st_transform=transform,
+                        primvar=st_primvar or "st",
+                    )
+                except TextureReadError as exc:
+                    reason = f"file {shown} ({node.GetPath()}) cannot be read: {exc}"
+                except RadiosityError as exc:
+                    reason = f"file {shown} ({node.GetPath()}): {exc}"
+                else:
+                    tex.image = self._check_reflectance(
+                        tex.image.reshape(-1, 3), material or str(node.GetPath()), f"texture {shown}"
+                    ).reshape(tex.image.shape)
+                    index = len(self.textures)
+                    self.textures.append(tex)
+                    reason = ""
+            self._texture_keys[key] = (index, reason)
+        index, reason = self._texture_keys[key]
+        if index is None:
+            return None, reason
+        if constant_st is not None:
+            from ..kernels.surface import sample_bilinear
+
+            tex = self.textures[index]
+            st = (tex.st_transform @ np.r_[constant_st, 1.0])[:2].reshape(1, 2)
+            out = np.empty((1, 3))
+            sample_bilinear(tex.image, np.ascontiguousarray(st), tex.wrap_s, tex.wrap_t, out)
+            return out[0], ""
+        return index, ""
+
+    def _st_source(self, node: UsdShade.Shader):
+        """(primvar name, 3x3 transform or None, constant st or None) of a UsdUVTexture's ``st``."""
+        return self._st_from_input(node.GetInput("st"))
+
+    def _st_from_input(self, st_input):
+        """Follow a float2 texture-coordinate input through UsdTransform2d nodes to a
+        UsdPrimvarReader (its primvar) or to a constant value."""
+        if not st_input:
+            return None, None, np.zeros(2)
+        for attr in st_input.GetValueProducingAttributes():
+            if UsdShade.Input.IsInput(attr):
+                v = self.get(attr)
+                return None, None, np.asarray(v if v is not None else (0.0, 0.0), float).ravel()[:2]
+            src = UsdShade.Shader(attr.GetPrim())
+            sid = src.GetShaderId() or ""
+            if sid == "UsdTransform2d":
+                def v2(n, d):
+                    i = src.GetInput(n)
+                    x = self.get(i.GetAttr()) if i else None
+                    return np.asarray(d if x is None else x, float).ravel()
+                sc, tr = v2("scale", (1.0, 1.0)), v2("translation", (0.0, 0.0))
+                rot = math.radians(float(v2("rotation", (0.0,))[0]))
+                c, s_ = math.cos(rot), math.sin(rot)
+                # UsdTransform2d: scale, then rotate (degrees, counter-clockwise), then translate
+                m = np.array([[c * sc[0], -s_ * sc[1], tr[0]], [s_ * sc[0], c * sc[1], tr[1]], [0.0, 0.0, 1.0]])
+                name, inner, constant = self._st_from_input(src.GetInput("in"))
+                if constant is not None:
+                    return None, None, (m @ np.r_[constant, 1.0])[:2]
+                return name, (m if inner is None else m @ inner), None
+            if sid.startswith(_PRIMVAR_READER_PREFIX):
+                vi = src.GetInput("varname")
+                v = self.get(vi.GetAttr()) if vi else None
+                return (str(v) if v else "st"), None, None
+            break
+        v = self.get(st_input.GetAttr())
+        return None, None, np.asarray(v if v is not None else (0.0, 0.0), float).ravel()[:2]
+
+    def _primvar_per_corner(
+        self, prim: Usd.Prim, name: str, counts: np.ndarray, indices: np.ndarray, n_pts: int, width: int = 2,
+        colour: bool = False,
     ) -> np.ndarray | None:
-        """Per authored face mean (F, 3) of a colour primvar, any interpolation; None if unusable."""
+        """Values (C, width) of a primvar at every authored face corner, any
+        interpolation; None if the mesh lacks it or it is unusable (warned)."""
+        got = self._flat_primvar(prim, name, width, colour)
+        if got is None:
+            return None
+        v, interp = got
+        path = prim.GetPath()
+        F = counts.shape[0]
+        if interp == UsdGeom.Tokens.constant:
+            return np.repeat(v[:1], indices.shape[0], axis=0)
+        if interp == UsdGeom.Tokens.uniform:
+            if v.shape[0] != F:
+                self.warn(f"{path}: uniform primvars:{name} has {v.shape[0]} values for {F} faces; ignored")
+                return None
+            return np.repeat(v, counts, axis=0)
+        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
+            if v.shape[0] != n_pts:
+                self.warn(f"{path}: {interp} primvars:{name} has {v.shape[0]} values for {n_pts} points; ignored")
+                return None
+            return v[indices]
+        if interp == UsdGeom.Tokens.faceVarying:
+            if v.shape[0] != indices.shape[0]:
+                self.warn(
+                    f"{path}: faceVarying primvars:{name} has {v.shape[0]} values for {indices.shape[0]} "
+                    "face corners; ignored"
+                )
+                return None
+            return v
+        self.warn(f"{path}: primvars:{name} has unknown interpolation {interp!r}; ignored")
+        return None
+
+    def _flat_primvar(self, prim: Usd.Prim, name: str, width: int, colour: bool = False):
+        """(values (n, width) float64, interpolation) of a primvar, flattened (colours
+        converted to the working space); None if unusable."""
         pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
         if not pv or not pv.HasValue():
             return None
@@ -823,35 +1055,31 @@ class _StageReader:
             self.warn(f"{path}: primvars:{name} is not numeric; ignored")
             return None
         if v.ndim == 1:
-            v = np.repeat(v[:, None], 3, axis=1) if pv.GetElementSize() == 1 else v.reshape(-1, pv.GetElementSize())
-        if v.ndim != 2 or v.shape[1] < 3:
-            self.warn(f"{path}: primvars:{name} does not hold colours; ignored")
+            v = np.repeat(v[:, None], width, axis=1) if pv.GetElementSize() == 1 else v.reshape(-1, pv.GetElementSize())
+        if v.ndim != 2 or v.shape[1] < width:
+            self.warn(f"{path}: primvars:{name} does not hold {width}-component values; ignored")
             return None
-        v = v[:, :3]
-        F = counts.shape[0]
-        interp = pv.GetInterpolation()
-        if interp == UsdGeom.Tokens.constant:
-            return np.repeat(v[:1], F, axis=0)
-        if interp == UsdGeom.Tokens.uniform:
-            if v.shape[0] != F:
-                self.warn(f"{path}: uniform primvars:{name} has {v.shape[0]} values for {F} faces; ignored")
+        v = v[:, :width]
+        if colour:
+            v = self.to_working(v, pv.GetAttr())
+        return v, pv.GetInterpolation()
+
+    def _primvar_per_face(
+        self, prim: Usd.Prim, name: str, counts: np.ndarray, indices: np.ndarray, n_pts: int
+    ) -> np.ndarray | None:
+        """Per authored face mean (F, 3) of a colour primvar, any interpolation; None if unusable."""
+        pv = UsdGeom.PrimvarsAPI(prim).GetPrimvar(name)
+        if pv and pv.HasValue() and pv.GetInterpolation() == UsdGeom.Tokens.uniform:
+            got = self._flat_primvar(prim, name, 3, colour=True)
+            if got is None:
                 return None
-            return v
-        if interp in (UsdGeom.Tokens.vertex, UsdGeom.Tokens.varying):
-            if v.shape[0] != n_pts:
-                self.warn(f"{path}: {interp} primvars:{name} has {v.shape[0]} values for {n_pts} points; ignored")
+            if got[0].shape[0] != counts.shape[0]:
+                self.warn(f"{prim.GetPath()}: uniform primvars:{name} has {got[0].shape[0]} values for "
+                          f"{counts.shape[0]} faces; ignored")
                 return None
-            corner_values = v[indices]
-        elif interp == UsdGeom.Tokens.faceVarying:
-            if v.shape[0] != indices.shape[0]:
-                self.warn(
-                    f"{path}: faceVarying primvars:{name} has {v.shape[0]} values for {indices.shape[0]} "
-                    "face corners; ignored"
-                )
-                return None
-            corner_values = v
-        else:
-            self.warn(f"{path}: primvars:{name} has unknown interpolation {interp!r}; ignored")
+            return got[0]
+        corner_values = self._primvar_per_corner(prim, name, counts, indices, n_pts, width=3, colour=True)
+        if corner_values is None:
             return None
         csum = np.zeros((corner_values.shape[0] + 1, 3))
         np.cumsum(corner_values, axis=0, out=csum[1:])
@@ -891,10 +1119,11 @@ class _StageReader:
             faces = [list(range(local.shape[0]))]
         if prim.HasAPI(UsdLux.ShapingAPI):
             self.warn(f"{path}: ShapingAPI (cone, focus, IES) is ignored; the light is read as Lambertian")
+        texture_colour = None
         if light_type == "RectLight":
             tex = self.get(lux.GetTextureFileAttr())
             if tex is not None and tex.path:
-                self.warn(f"{path}: inputs:texture:file is ignored; the light is read with its uniform colour")
+                texture_colour = self._light_texture_colour(path, lux.GetTextureFileAttr(), tex)
 
         world_from_local = self.world_from_local(prim)
         if np.linalg.det(world_from_local[:3, :3]) < 0.0:
@@ -907,12 +1136,14 @@ class _StageReader:
 
         intensity = float(self.get(lux.GetIntensityAttr()))
         exposure = float(self.get(lux.GetExposureAttr()))
-        colour = _as_rgb(self.get(lux.GetColorAttr()))
+        colour = self.to_working(_as_rgb(self.get(lux.GetColorAttr())), lux.GetColorAttr())
         radiance = intensity * 2.0**exposure * colour
+        if texture_colour is not None:
+            radiance = radiance * texture_colour
         if bool(self.get(lux.GetEnableColorTemperatureAttr())):
             kelvin = float(self.get(lux.GetColorTemperatureAttr()))
             try:
-                radiance = radiance * blackbody_rgb(kelvin)
+                radiance = radiance * blackbody_rgb(kelvin, self.working)
             except RadiosityError as exc:
                 raise SceneError(f"{path}: inputs:colorTemperature {kelvin!r}: {exc}") from None
         if bool(self.get(lux.GetNormalizeAttr())):
@@ -943,6 +1174,25 @@ class _StageReader:
             max_edge=opts.max_edge,
             min_area=opts.min_area,
         )
+
+    def _light_texture_colour(self, path, attr: Usd.Attribute, asset) -> np.ndarray | None:
+        """Mean linear colour of a RectLight's ``inputs:texture:file`` (the light's
+        emission is uniform over its area, so a texture contributes its average)."""
+        from .textures import TextureReadError, load_texture
+
+        resolved = asset.resolvedPath or ""
+        space = str(attr.GetColorSpace()) if attr.HasColorSpace() else None
+        if resolved:
+            try:
+                tex = load_texture(resolved, label=str(path), file_space_override=space, working_space=self.working)
+            except (TextureReadError, RadiosityError) as exc:
+                reason = f"cannot be read: {exc}"
+            else:
+                return tex.mean()
+        else:
+            reason = "not found"
+        self.warn(f"{path}: inputs:texture:file {asset.path} {reason}; the light is read with its uniform colour")
+        return None
 
     def _light_size(self, prim: Usd.Prim, name: str, attr: Usd.Attribute) -> float:
         value = float(self.get(attr))
@@ -991,6 +1241,12 @@ class _StageReader:
             triangle_face=cat([b.triangle_face + n_faces[i] for i, b in enumerate(blocks)], np.int32),
             face_max_edge=cat([np.full(b.counts.shape[0], b.max_edge) for b in blocks], np.float64),
             face_min_area=cat([np.full(b.counts.shape[0], b.min_area) for b in blocks], np.float64),
+            face_texture=cat([np.full(b.counts.shape[0], -1) if b.texture is None else b.texture for b in blocks],
+                             np.int32),
+            corner_st=cat([np.full((b.vertices.shape[0], 2), np.nan) if b.corner_st is None else b.corner_st
+                           for b in blocks], np.float64, (2,)),
+            textures=list(self.textures),
+            color_space=self.working,
             meshes=meshes,
             lights=lights,
             warnings=self.warnings,

@@ -188,8 +188,15 @@ def write_bake(
     custom_layer_data: dict,
     flatten: bool = False,
     variant_set: bool = True,
+    color_space: str | None = None,
+    time_code: float | None = None,
 ) -> None:
     """Write ``meshes`` as a layer over ``input_path`` (or flattened) to ``output_path``.
+
+    ``color_space`` (an OpenUSD colour-space name) is recorded as the
+    ``colorSpace`` of the written colours; ``time_code`` is when the input's
+    surface values (st, normals) carried onto the new vertices are read
+    (``None``: the default time, else the earliest sample).
 
     Raises ``OutputError`` (one line, naming the path or prim) for a bad output
     path, inconsistent ``MeshBake`` data or unsupported ``custom_layer_data``;
@@ -212,7 +219,7 @@ def write_bake(
         if bake.prim_path in seen:
             raise OutputError(f"{bake.prim_path}: baked twice; give each mesh occurrence one MeshBake")
         seen.add(bake.prim_path)
-        _author_mesh(layer, stage, bake)
+        _author_mesh(layer, stage, bake, color_space=color_space, time_code=time_code)
     if variant_set and meshes:
         _author_bake_variants(layer, stage, meshes)
 
@@ -380,7 +387,8 @@ def _copy_stage_metadata(stage: Usd.Stage, layer: Sdf.Layer) -> None:
         dst.SetInfo("upAxis", str(UsdGeom.GetStageUpAxis(stage)))
 
 
-def _author_mesh(layer: Sdf.Layer, stage: Usd.Stage, bake: MeshBake) -> None:
+def _author_mesh(layer: Sdf.Layer, stage: Usd.Stage, bake: MeshBake, *, color_space: str | None = None,
+                 time_code: float | None = None) -> None:
     path = bake.prim_path
     if not Sdf.Path.IsValidPathString(path) or not (Sdf.Path(path).IsAbsolutePath() and Sdf.Path(path).IsPrimPath()):
         raise OutputError(f"{path!r}: not an absolute prim path")
@@ -415,15 +423,25 @@ def _author_mesh(layer: Sdf.Layer, stage: Usd.Stage, bake: MeshBake) -> None:
     for attr_spec in authored.values():
         attr_spec.SetInfo("interpolation", UsdGeom.Tokens.vertex)
 
-    # 3. block what the new topology invalidates
+    if color_space:
+        for attr_spec in authored.values():
+            attr_spec.SetInfo("colorSpace", color_space)
+
+    # 3. carry surface values (st, normals, ...) onto the new corners where the
+    #    parent faces are known; block the rest of what the new topology invalidates
+    carried = _carry_surface_values(spec, prim, bake, face_parent, points, indices, time_code) \
+        if face_parent is not None else set()
     for name in TOPOLOGY_DEPENDENT_ATTRIBUTES:
-        _block_if_authored(spec, prim.GetAttribute(name))
+        if name not in carried:
+            _block_if_authored(spec, prim.GetAttribute(name))
     for pv in UsdGeom.PrimvarsAPI(prim).GetPrimvars():
         name = pv.GetAttr().GetName()
         if name in authored:
             _block_if_authored(spec, pv.GetIndicesAttr())
             if pv.HasAuthoredElementSize() and pv.GetElementSize() != 1:
                 authored[name].SetInfo("elementSize", 1)
+        elif name in carried:
+            _block_if_authored(spec, pv.GetIndicesAttr())
         elif pv.GetInterpolation() in _TOPOLOGY_INTERPOLATIONS:
             _block_if_authored(spec, pv.GetAttr())
             _block_if_authored(spec, pv.GetIndicesAttr())
@@ -440,6 +458,110 @@ def _author_mesh(layer: Sdf.Layer, stage: Usd.Stage, bake: MeshBake) -> None:
             _set(child_spec, "indices", T.IntArray, Vt.IntArray.FromNumpy(new))
         else:
             child_spec.active = False
+
+
+#: scalar types of values that interpolate (others, e.g. int or token primvars, are blocked)
+_INTERPOLABLE_SCALARS = ("float", "double", "half", "texCoord", "color", "normal", "vector", "point")
+
+
+def _carry_surface_values(spec, prim, bake, face_parent, points, indices, time_code) -> set:
+    """Author, on the new topology, every float-valued primvar (and ``normals``) of the
+    input mesh whose values live on its surface: ``uniform`` values are copied
+    from each new face's parent face; ``vertex``, ``varying`` and ``faceVarying``
+    values are interpolated barycentrically (in the parent face's triangulation)
+    at every new face corner and written ``faceVarying``.  Normals are
+    renormalised.  Returns the names authored (their ``:indices`` get blocked)."""
+    from ..geometry import triangulate_faces
+    from ..kernels.surface import locate, triangle_corners
+
+    mesh = UsdGeom.Mesh(prim)
+    tc = Usd.TimeCode.Default() if time_code is None else Usd.TimeCode(time_code)
+
+    def value(attr):
+        v = attr.Get(tc)
+        if v is None and time_code is None and attr.GetNumTimeSamples():
+            v = attr.Get(attr.GetTimeSamples()[0])
+        return v
+
+    old_pts = np.asarray(value(mesh.GetPointsAttr()) or [], np.float64).reshape(-1, 3)
+    old_counts = np.asarray(value(mesh.GetFaceVertexCountsAttr()) or [], np.int64)
+    old_indices = np.asarray(value(mesh.GetFaceVertexIndicesAttr()) or [], np.int64)
+    if old_pts.size == 0 or old_counts.size == 0 or old_counts.sum() != old_indices.size:
+        return set()
+    candidates = []
+    for pv in UsdGeom.PrimvarsAPI(prim).GetPrimvars():
+        name = pv.GetAttr().GetName()
+        if name in (DISPLAY_COLOR_PRIMVAR, RADIANCE_PRIMVAR) or name.startswith("primvars:skel:"):
+            continue
+        if pv.GetInterpolation() in _TOPOLOGY_INTERPOLATIONS and pv.HasValue():
+            candidates.append((name, pv.GetAttr(), pv.GetInterpolation(), pv.GetElementSize(), pv))
+    normals = mesh.GetNormalsAttr()
+    if normals and normals.HasAuthoredValue():
+        candidates.append(("normals", normals, mesh.GetNormalsInterpolation(), 1, None))
+    if not candidates:
+        return set()
+
+    offsets = np.zeros(old_counts.size + 1, np.int64)
+    np.cumsum(old_counts, out=offsets[1:])
+    tris, tri_face = triangulate_faces(old_pts, offsets, old_indices)
+    F = old_counts.size
+    order = np.argsort(tri_face, kind="stable").astype(np.int64)
+    start = np.zeros(F + 1, np.int64)
+    np.cumsum(np.bincount(tri_face, minlength=F), out=start[1:])
+    corner_face = np.repeat(face_parent.astype(np.int64), 3)
+    corner_pos = np.ascontiguousarray(points[indices], np.float64)
+    tri = np.empty(corner_pos.shape[0], np.int64)
+    bary = np.empty((corner_pos.shape[0], 3))
+    locate(old_pts, tris.astype(np.int64), start, order, corner_pos, corner_face, tri, bary)
+    if np.any(tri < 0):
+        return set()
+    corners = triangle_corners(offsets, old_indices, tris.astype(np.int64), tri_face.astype(np.int64))[tri]
+
+    carried = set()
+    for name, attr, interp, element_size, pv in candidates:
+        type_name = attr.GetTypeName()
+        if not type_name.isArray or not any(str(type_name.scalarType).startswith(p) for p in _INTERPOLABLE_SCALARS):
+            continue
+        raw = pv.ComputeFlattened(tc) if pv is not None else value(attr)
+        if raw is None and pv is not None and time_code is None and attr.GetNumTimeSamples():
+            raw = pv.ComputeFlattened(attr.GetTimeSamples()[0])
+        if raw is None or len(raw) == 0:
+            continue
+        v = np.asarray(raw, np.float64)
+        n_items = v.shape[0] // max(element_size, 1)
+        flat = v.reshape(n_items, -1)
+        if interp == UsdGeom.Tokens.uniform:
+            if n_items != F:
+                continue
+            new = flat[face_parent]
+            new_interp = UsdGeom.Tokens.uniform
+        else:
+            if interp == UsdGeom.Tokens.faceVarying:
+                if n_items != old_indices.size:
+                    continue
+                corner_values = flat
+            else:
+                if n_items != old_pts.shape[0]:
+                    continue
+                corner_values = flat[old_indices]
+            new = (bary[:, 0:1] * corner_values[corners[:, 0]] + bary[:, 1:2] * corner_values[corners[:, 1]]
+                   + bary[:, 2:3] * corner_values[corners[:, 2]])
+            new_interp = UsdGeom.Tokens.faceVarying
+        if str(type_name.role) == "Normal" and new.shape[1] == 3:
+            length = np.linalg.norm(new, axis=1, keepdims=True)
+            new = np.where(length > 0, new / np.where(length > 0, length, 1.0), new)
+        shape = (-1,) + tuple(np.asarray(raw[0]).shape) if np.asarray(raw[0]).ndim else (-1,)
+        array_class = type_name.type.pythonClass
+        try:
+            vt_value = array_class.FromNumpy(np.ascontiguousarray(new.reshape(shape)).astype(
+                np.float16 if "half" in str(type_name.scalarType) else
+                np.float64 if "double" in str(type_name.scalarType) else np.float32))
+        except Exception:  # a type Vt cannot build from numpy: leave it blocked
+            continue
+        attr_spec = _set(spec, name, type_name, vt_value, variability=attr.GetVariability(), custom=attr.IsCustom())
+        attr_spec.SetInfo("interpolation", new_interp)
+        carried.add(name)
+    return carried
 
 
 def _checked_arrays(bake: MeshBake):
