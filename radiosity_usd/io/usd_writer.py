@@ -40,6 +40,14 @@ in the output layer (which blocks weaker defaults *and* time samples):
 * every primvar with interpolation ``uniform``, ``varying``, ``vertex`` or
   ``faceVarying`` (``primvars:normals``, ``primvars:st``, ``primvars:skel:*``,
   ``displayOpacity`` ...), and its ``:indices``.  ``constant`` primvars are kept.
+
+  Except, when ``MeshBake.face_parent`` is known: float-valued primvars and
+  ``normals`` are carried onto the new topology instead (every new vertex lies
+  on its parent face): ``uniform`` values are copied from the parent face,
+  ``vertex``/``varying``/``faceVarying`` values are interpolated barycentrically
+  in the parent face's triangulation at every new face corner and written
+  ``faceVarying`` (normals renormalised), so UVs and shading normals survive the
+  bake.  Integer, token and ``skel:*`` primvars are still blocked.
   ``primvars:displayColor`` and the radiance primvar are overwritten instead; their
   old ``:indices`` are blocked (stale indices would otherwise re-index the new
   values), and an authored ``elementSize`` is reset to 1.
