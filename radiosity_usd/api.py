@@ -122,6 +122,28 @@ def resolve_bake_settings(input_path: str, overrides: dict | None = None) -> tup
     return settings, resolved, getattr(stage_values, "prim_path", None)
 
 
+def parse_frames(text: str) -> list[float]:
+    """``"A:B"`` or ``"A:B:STEP"`` (inclusive, STEP > 0, default 1) as a list of time codes."""
+    parts = str(text).split(":")
+    try:
+        if len(parts) not in (2, 3):
+            raise ValueError
+        a, b = float(parts[0]), float(parts[1])
+        step = float(parts[2]) if len(parts) == 3 else 1.0
+    except ValueError:
+        raise SchemaError(f"frames {text!r}: expected START:END or START:END:STEP (numbers)") from None
+    if not all(np.isfinite([a, b, step])) or step <= 0 or b < a:
+        raise SchemaError(f"frames {text!r}: need finite START <= END and STEP > 0")
+    n = int(np.floor((b - a) / step + 1e-9)) + 1
+    if n > MAX_FRAMES:
+        raise SchemaError(f"frames {text!r}: {n} frames, more than {MAX_FRAMES}; use a larger STEP")
+    return [float(a + i * step) for i in range(n)]
+
+
+#: most frames one bake may hold
+MAX_FRAMES = 10_000
+
+
 def bake(
     input_path: str,
     output_path: str,
@@ -129,6 +151,7 @@ def bake(
     *,
     overrides: dict | None = None,
     time_code: float | None = None,
+    frames=None,
     flatten: bool | None = None,
     clamp_reflectance: bool = False,
     progress=None,
@@ -142,6 +165,11 @@ def bake(
     ``RadiositySettings`` prim (if any) sets them, and ``overrides`` (e.g. the
     command line's flags) win over it.  ``flatten=None`` takes the stage's
     ``flatten`` output option (default False).
+    ``frames`` (a list of time codes, or ``"A:B[:STEP]"``) bakes each frame
+    (the stage read at that time code, solved on its own) into time samples of
+    one output, all with one display exposure (the smallest of the frames', so
+    no frame is pushed brighter than its own rule would); exclusive with
+    ``time_code``.  The result's ``scene`` and ``solution`` are the last frame's.
     The input is never modified; the output is written atomically.
     """
     from .io.provenance import file_sha256, input_layers
@@ -151,6 +179,12 @@ def bake(
     t0 = time.perf_counter()
     input_path = os.fspath(input_path)
     output_path = os.fspath(output_path)
+    if frames is not None:
+        if time_code is not None:
+            raise SchemaError("give either a time code or a frame range, not both")
+        frames = parse_frames(frames) if isinstance(frames, str) else [float(f) for f in frames]
+        if not frames:
+            raise SchemaError("the frame range is empty")
     settings_prim = None
     resolved = None
     if settings is None:
@@ -161,51 +195,76 @@ def bake(
         if flatten is None:
             flatten = bool(resolved.get("flatten") or False)
     flatten = bool(flatten)
-    scene = read_stage(input_path, time=time_code, clamp_reflectance=clamp_reflectance)
-    t_read = time.perf_counter()
-    if not scene.meshes:
-        raise SceneError(f"{input_path}: no visible UsdGeom.Mesh prims to bake")
-    if not np.any(scene.face_emission > 0):
-        scene.warnings.append(
-            f"{input_path}: no emitters (no emissiveColor > 0 and no RectLight/DiskLight); the bake is all zero"
-        )
-    observer = None
-    if snapshots is not None:
-        observer = _snapshot_writer(input_path, scene, settings, snapshots, snapshot_every, snapshot_layers)
-    solution = solve(scene, settings, progress=progress, observer=observer)
+
+    solved = []  # per frame: (time code, scene, solution, exposure, stats)
+    t_read_total = t_solve_total = 0.0
+    for t in (frames if frames is not None else [time_code]):
+        t_frame = time.perf_counter()
+        scene = read_stage(input_path, time=t, clamp_reflectance=clamp_reflectance)
+        t_read = time.perf_counter()
+        where = "" if frames is None else f" at time {t:g}"
+        if not scene.meshes:
+            raise SceneError(f"{input_path}: no visible UsdGeom.Mesh prims to bake{where}")
+        if not np.any(scene.face_emission > 0):
+            scene.warnings.append(
+                f"{input_path}: no emitters{where} (no emissiveColor > 0 and no lights); the bake is all zero"
+            )
+        observer = None
+        if snapshots is not None:
+            observer = _snapshot_writer(input_path, scene, settings, snapshots, snapshot_every, snapshot_layers)
+        solution = solve(scene, settings, progress=progress, observer=observer)
+        t_solve = time.perf_counter()
+        t_read_total += t_read - t_frame
+        t_solve_total += t_solve - t_read
+        solved.append((t, scene, solution, display_exposure(solution), dict(solution.stats)))
     t_solve = time.perf_counter()
-    exposure = display_exposure(solution)
-    meshes = mesh_bakes(scene, solution, exposure)
-    stats = dict(solution.stats)
-    stats.update(time_read_s=t_read - t0, time_solve_s=t_solve - t_read, meshes=len(meshes))
+    exposure = min(f[3] for f in solved)
+    per_frame = {t: mesh_bakes(sc, sol, exposure) for t, sc, sol, _, _ in solved}
+    _, scene, solution, _, last_stats = solved[-1]
+    meshes = per_frame[solved[-1][0]]
+    stats = dict(last_stats)
+    if frames is not None:
+        for key in ("shots", "rays", "time_mesh_s", "time_bsp_s", "time_shoot_s"):
+            if all(key in f[4] for f in solved):
+                stats[key] = sum(f[4][key] for f in solved)
+        stats["residual"] = max(f[4].get("residual", 0.0) for f in solved)
+        stats["converged"] = all(f[4].get("converged", True) for f in solved)
+        stats["frames"] = len(solved)
+    stats.update(time_read_s=t_read_total, time_solve_s=t_solve_total, meshes=len(meshes))
     layers = input_layers(input_path)
     settings_dict = _plain(asdict(solution.settings))
-    layer_data = {
-        "radiosity_usd": _plain(
-            {
-                "version": __version__,
-                "input": {
-                    "path": os.path.abspath(input_path),
-                    "sha256": file_sha256(input_path),
-                    "layer_paths": [d["path"] for d in layers],
-                    "layer_sha256": [d["sha256"] for d in layers],
-                },
-                "settings_sha256": hashlib.sha256(json.dumps(settings_dict, sort_keys=True).encode()).hexdigest(),
-                "display": {
-                    "exposure": exposure,
-                    "rule": f"displayColor = clip(exposure * radiance, 0, 1); exposure puts the "
-                    f"{DISPLAY_PERCENTILE:g}th percentile of non-emitting vertex luminance at 1",
-                },
-                "time_code": "default" if time_code is None else float(time_code),
-                "settings": settings_dict,
-                "settings_prim": settings_prim or "",
-                "flatten": flatten,
-                "stats": stats,
-                "units": {"radiance": "W sr^-1 m^-2", "metersPerUnit": scene.meters_per_unit},
-            }
-        )
+    record = {
+        "version": __version__,
+        "input": {
+            "path": os.path.abspath(input_path),
+            "sha256": file_sha256(input_path),
+            "layer_paths": [d["path"] for d in layers],
+            "layer_sha256": [d["sha256"] for d in layers],
+        },
+        "settings_sha256": hashlib.sha256(json.dumps(settings_dict, sort_keys=True).encode()).hexdigest(),
+        "display": {
+            "exposure": exposure,
+            "rule": f"displayColor = clip(exposure * radiance, 0, 1); exposure puts the "
+            f"{DISPLAY_PERCENTILE:g}th percentile of non-emitting vertex luminance at 1"
+            + (" (the smallest over the frames)" if frames is not None else ""),
+        },
+        "time_code": "default" if time_code is None else float(time_code),
+        "color_space": scene.color_space,
+        "settings": settings_dict,
+        "settings_prim": settings_prim or "",
+        "flatten": flatten,
+        "stats": stats,
+        "units": {"radiance": "W sr^-1 m^-2", "metersPerUnit": scene.meters_per_unit},
     }
-    write_bake(input_path, output_path, meshes, custom_layer_data=layer_data, flatten=flatten,
+    if frames is not None:
+        record["time_code"] = "frames"
+        record["frames"] = [float(f[0]) for f in solved]
+        record["frame_shots"] = [int(f[4].get("shots", 0)) for f in solved]
+        record["frame_residuals"] = [float(f[4].get("residual", 0.0)) for f in solved]
+        record["frame_vertices"] = [int(f[4].get("vertices", 0)) for f in solved]
+    layer_data = {"radiosity_usd": _plain(record)}
+    write_bake(input_path, output_path, per_frame if frames is not None else meshes,
+               custom_layer_data=layer_data, flatten=flatten,
                color_space=scene.color_space, time_code=scene.time_code)
     stats["time_write_s"] = time.perf_counter() - t_solve
     stats["time_total_s"] = time.perf_counter() - t0

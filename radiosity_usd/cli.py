@@ -53,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--hemicube-resolution", type=int,
                    help="pixels along a hemicube face's edge, even, >= 8 (default 128)")
     b.add_argument("--time", type=float, default=None, help="time code to read the stage at (default: the default time)")
+    b.add_argument("--frames", metavar="A:B[:STEP]", default=None,
+                   help="bake every time code from A to B (inclusive, STEP default 1) into time samples of one output")
     b.add_argument("--clamp-reflectance", action="store_true", help="clamp reflectance >= 1 to 0.999 instead of failing")
     b.add_argument("--snapshots", metavar="DIR", help="write a preview image of the bake every --every shots into DIR")
     b.add_argument("--every", type=int, default=10, help="shots between snapshots (default 10)")
@@ -83,6 +85,7 @@ def _cmd_bake(args) -> int:
         args.output,
         overrides=overrides,
         time_code=args.time,
+        frames=args.frames,
         flatten=args.flatten,
         clamp_reflectance=args.clamp_reflectance,
         progress=progress,

@@ -316,3 +316,90 @@ def test_st_and_normals_are_carried_onto_the_baked_mesh(tmp_path):
     assert normals.shape == (len(idx), 3)
     np.testing.assert_allclose(normals, np.tile([0.0, 0.0, 1.0], (len(idx), 1)), atol=1e-6)
     assert validate_output(str(out), baseline=str(src)) == []
+
+
+# ----------------------------------------------------------------------------- frame ranges
+def animated_stage(tmp_path):
+    """A floor under a light that moves along x over frames 1..3, and a floor that grows
+    (its topology after meshing changes from frame to frame)."""
+    stage = Usd.Stage.CreateNew(str(tmp_path / "anim.usda"))
+    UsdGeom.SetStageMetersPerUnit(stage, 1.0)
+    UsdGeom.SetStageUpAxis(stage, "Z")
+    root = UsdGeom.Xform.Define(stage, "/World")
+    stage.SetDefaultPrim(root.GetPrim())
+    floor = UsdGeom.Mesh.Define(stage, "/World/Floor")
+    floor.CreatePointsAttr([(0, 0, 0), (2, 0, 0), (2, 1, 0), (0, 1, 0)])
+    floor.CreateFaceVertexCountsAttr([4])
+    floor.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    grow = UsdGeom.Mesh.Define(stage, "/World/Grow")
+    for t, x in ((1, 0.5), (2, 1.0), (3, 1.5)):
+        grow.GetPointsAttr().Set([(0, 1.2, 0), (x, 1.2, 0), (x, 1.6, 0), (0, 1.6, 0)], t)
+    grow.CreateFaceVertexCountsAttr([4])
+    grow.CreateFaceVertexIndicesAttr([0, 1, 2, 3])
+    light = UsdLux.RectLight.Define(stage, "/World/Light")
+    op = light.AddTranslateOp()
+    for t, x in ((1, 0.2), (2, 1.0), (3, 1.8)):
+        op.Set((x, 0.5, 0.8), t)
+    light.CreateWidthAttr(0.4)
+    light.CreateHeightAttr(0.4)
+    light.CreateIntensityAttr(5.0)
+    stage.Save()
+    return tmp_path / "anim.usda"
+
+
+def test_frames_bake_into_time_samples_equal_to_single_frame_bakes(tmp_path):
+    from radiosity_usd.api import parse_frames
+
+    assert parse_frames("1:3") == [1.0, 2.0, 3.0]
+    assert parse_frames("0:1:0.5") == [0.0, 0.5, 1.0]
+    src = animated_stage(tmp_path)
+    settings = Settings(max_edge=0.15, tolerance=1e-3)
+    out = tmp_path / "frames.usda"
+    bake(src, out, settings, frames="1:3")
+    assert validate_output(str(out), baseline=str(src)) == []
+    stage = Usd.Stage.Open(str(out))
+    floor = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Floor"))
+    radiance = floor.GetPrim().GetAttribute("primvars:radiosity:radiance")
+    assert list(radiance.GetTimeSamples()) == [1.0, 2.0, 3.0]
+    grow = UsdGeom.Mesh(stage.GetPrimAtPath("/World/Grow"))
+    counts = [len(grow.GetPointsAttr().Get(t)) for t in (1.0, 2.0, 3.0)]
+    assert counts[0] < counts[1] < counts[2]  # the topology is time-sampled too
+    centroids = []
+    for t in (1.0, 2.0, 3.0):
+        single = tmp_path / f"single_{t:g}.usda"
+        bake(src, single, settings, time_code=t)
+        one = Usd.Stage.Open(str(single))
+        for path in ("/World/Floor", "/World/Grow"):
+            want = np.array(one.GetPrimAtPath(path).GetAttribute("primvars:radiosity:radiance").Get())
+            got = np.array(stage.GetPrimAtPath(path).GetAttribute("primvars:radiosity:radiance").Get(t))
+            np.testing.assert_allclose(got, want, rtol=1e-12)
+        pts = np.array(floor.GetPointsAttr().Get(t))
+        lum = np.array(radiance.Get(t)).sum(axis=1)
+        centroids.append(float((pts[:, 0] * lum).sum() / lum.sum()))
+    assert centroids[0] < centroids[1] < centroids[2]  # the light's pool follows the light
+    data = stage.GetRootLayer().customLayerData["radiosity_usd"]
+    assert list(data["frames"]) == [1.0, 2.0, 3.0]
+
+
+def test_frames_and_time_are_exclusive(tmp_path):
+    from radiosity_usd.errors import SchemaError
+
+    src = animated_stage(tmp_path)
+    with pytest.raises(SchemaError, match="not both"):
+        bake(src, tmp_path / "x.usda", Settings(max_edge=0.5), frames="1:2", time_code=1.0)
+    for bad in ("3:1", "1", "a:b", "1:2:0"):
+        with pytest.raises(SchemaError, match="frames"):
+            bake(src, tmp_path / "x.usda", Settings(max_edge=0.5), frames=bad)
+    assert not (tmp_path / "x.usda").exists()
+
+
+def test_cli_frames(tmp_path):
+    from radiosity_usd.cli import main
+
+    src = animated_stage(tmp_path)
+    out = tmp_path / "cli.usda"
+    assert main(["bake", str(src), "-o", str(out), "--frames", "2:3", "--max-edge", "0.3", "-q"]) == 0
+    stage = Usd.Stage.Open(str(out))
+    attr = stage.GetPrimAtPath("/World/Floor").GetAttribute("primvars:displayColor")
+    assert list(attr.GetTimeSamples()) == [2.0, 3.0]
+    assert main(["bake", str(src), "-o", str(tmp_path / "bad.usda"), "--frames", "3:2", "-q"]) == 1

@@ -201,10 +201,13 @@ def write_bake(
 ) -> None:
     """Write ``meshes`` as a layer over ``input_path`` (or flattened) to ``output_path``.
 
-    ``color_space`` (an OpenUSD colour-space name) is recorded as the
-    ``colorSpace`` of the written colours; ``time_code`` is when the input's
-    surface values (st, normals) carried onto the new vertices are read
-    (``None``: the default time, else the earliest sample).
+    ``meshes`` is a list (values authored as defaults) or a dict ``{time code:
+    list}`` (a frame range: values authored as time samples, the time range
+    recorded on the layer unless the input sets it).  ``color_space`` (an
+    OpenUSD colour-space name) is recorded as the ``colorSpace`` of the written
+    colours; ``time_code`` is when the input's surface values (st, normals)
+    carried onto the new vertices are read (``None``: the default time, else
+    the earliest sample).
 
     Raises ``OutputError`` (one line, naming the path or prim) for a bad output
     path, inconsistent ``MeshBake`` data or unsupported ``custom_layer_data``;
@@ -222,14 +225,27 @@ def write_bake(
     _copy_stage_metadata(stage, layer)
     layer.customLayerData = dictionary
 
-    seen: set[str] = set()
-    for bake in meshes:
-        if bake.prim_path in seen:
-            raise OutputError(f"{bake.prim_path}: baked twice; give each mesh occurrence one MeshBake")
-        seen.add(bake.prim_path)
-        _author_mesh(layer, stage, bake, color_space=color_space, time_code=time_code)
-    if variant_set and meshes:
-        _author_bake_variants(layer, stage, meshes)
+    if isinstance(meshes, dict):  # a frame range: {time code: [MeshBake, ...]} as time samples
+        frames = sorted(meshes.items())
+        if not frames:
+            raise OutputError(f"{output_path}: no frames to write")
+        for key, default in (("startTimeCode", frames[0][0]), ("endTimeCode", frames[-1][0])):
+            if key not in layer.pseudoRoot.ListInfoKeys():
+                layer.pseudoRoot.SetInfo(key, float(default))
+    else:
+        frames = [(time_code, meshes)]
+    every: dict[str, MeshBake] = {}
+    for t, frame_meshes in frames:
+        seen: set[str] = set()
+        for bake in frame_meshes:
+            if bake.prim_path in seen:
+                raise OutputError(f"{bake.prim_path}: baked twice; give each mesh occurrence one MeshBake")
+            seen.add(bake.prim_path)
+            every.setdefault(bake.prim_path, bake)
+            _author_mesh(layer, stage, bake, color_space=color_space, time_code=t,
+                         as_sample=isinstance(meshes, dict))
+    if variant_set and every:
+        _author_bake_variants(layer, stage, list(every.values()))
 
     if flatten:
         composed = Usd.Stage.Open(layer, load=Usd.Stage.LoadAll)
@@ -396,7 +412,9 @@ def _copy_stage_metadata(stage: Usd.Stage, layer: Sdf.Layer) -> None:
 
 
 def _author_mesh(layer: Sdf.Layer, stage: Usd.Stage, bake: MeshBake, *, color_space: str | None = None,
-                 time_code: float | None = None) -> None:
+                 time_code: float | None = None, as_sample: bool = False) -> None:
+    """Author one mesh's bake; ``as_sample``: as time samples at ``time_code`` (a frame of a range)."""
+    t = time_code if as_sample else None
     path = bake.prim_path
     if not Sdf.Path.IsValidPathString(path) or not (Sdf.Path(path).IsAbsolutePath() and Sdf.Path(path).IsPrimPath()):
         raise OutputError(f"{path!r}: not an absolute prim path")
@@ -416,17 +434,19 @@ def _author_mesh(layer: Sdf.Layer, stage: Usd.Stage, bake: MeshBake, *, color_sp
     # 2. the new geometry and colours
     spec = Sdf.CreatePrimInLayer(layer, path)
     T = Sdf.ValueTypeNames
-    _set(spec, "points", T.Point3fArray, Vt.Vec3fArray.FromNumpy(points))
-    _set(spec, "faceVertexCounts", T.IntArray, Vt.IntArray.FromNumpy(counts))
-    _set(spec, "faceVertexIndices", T.IntArray, Vt.IntArray.FromNumpy(indices))
+    _set(spec, "points", T.Point3fArray, Vt.Vec3fArray.FromNumpy(points), time=t)
+    _set(spec, "faceVertexCounts", T.IntArray, Vt.IntArray.FromNumpy(counts), time=t)
+    _set(spec, "faceVertexIndices", T.IntArray, Vt.IntArray.FromNumpy(indices), time=t)
     extent = np.stack([points.min(axis=0), points.max(axis=0)])
-    _set(spec, "extent", T.Float3Array, Vt.Vec3fArray.FromNumpy(extent))
+    _set(spec, "extent", T.Float3Array, Vt.Vec3fArray.FromNumpy(extent), time=t)
     _set(spec, "subdivisionScheme", T.Token, UsdGeom.Tokens.none, variability=Sdf.VariabilityUniform)
     if bake.double_sided is not None:
         _set(spec, "doubleSided", T.Bool, bool(bake.double_sided), variability=Sdf.VariabilityUniform)
     authored = {
-        DISPLAY_COLOR_PRIMVAR: _set(spec, DISPLAY_COLOR_PRIMVAR, T.Color3fArray, Vt.Vec3fArray.FromNumpy(display)),
-        RADIANCE_PRIMVAR: _set(spec, RADIANCE_PRIMVAR, T.Color3fArray, Vt.Vec3fArray.FromNumpy(radiance), custom=True),
+        DISPLAY_COLOR_PRIMVAR: _set(spec, DISPLAY_COLOR_PRIMVAR, T.Color3fArray, Vt.Vec3fArray.FromNumpy(display),
+                                    time=t),
+        RADIANCE_PRIMVAR: _set(spec, RADIANCE_PRIMVAR, T.Color3fArray, Vt.Vec3fArray.FromNumpy(radiance),
+                               custom=True, time=t),
     }
     for attr_spec in authored.values():
         attr_spec.SetInfo("interpolation", UsdGeom.Tokens.vertex)
@@ -437,7 +457,7 @@ def _author_mesh(layer: Sdf.Layer, stage: Usd.Stage, bake: MeshBake, *, color_sp
 
     # 3. carry surface values (st, normals, ...) onto the new corners where the
     #    parent faces are known; block the rest of what the new topology invalidates
-    carried = _carry_surface_values(spec, prim, bake, face_parent, points, indices, time_code) \
+    carried = _carry_surface_values(spec, prim, bake, face_parent, points, indices, time_code, t) \
         if face_parent is not None else set()
     for name in TOPOLOGY_DEPENDENT_ATTRIBUTES:
         if name not in carried:
@@ -463,7 +483,7 @@ def _author_mesh(layer: Sdf.Layer, stage: Usd.Stage, bake: MeshBake, *, color_sp
         if face_parent is not None and subset.GetElementTypeAttr().Get() == UsdGeom.Tokens.face:
             old = _resolved_array(subset.GetIndicesAttr())
             new = np.flatnonzero(np.isin(face_parent, np.asarray(old, dtype=np.int64))).astype(np.int32)
-            _set(child_spec, "indices", T.IntArray, Vt.IntArray.FromNumpy(new))
+            _set(child_spec, "indices", T.IntArray, Vt.IntArray.FromNumpy(new), time=t)
         else:
             child_spec.active = False
 
@@ -472,7 +492,7 @@ def _author_mesh(layer: Sdf.Layer, stage: Usd.Stage, bake: MeshBake, *, color_sp
 _INTERPOLABLE_SCALARS = ("float", "double", "half", "texCoord", "color", "normal", "vector", "point")
 
 
-def _carry_surface_values(spec, prim, bake, face_parent, points, indices, time_code) -> set:
+def _carry_surface_values(spec, prim, bake, face_parent, points, indices, time_code, sample_time=None) -> set:
     """Author, on the new topology, every float-valued primvar (and ``normals``) of the
     input mesh whose values live on its surface: ``uniform`` values are copied
     from each new face's parent face; ``vertex``, ``varying`` and ``faceVarying``
@@ -566,7 +586,8 @@ def _carry_surface_values(spec, prim, bake, face_parent, points, indices, time_c
                 np.float64 if "double" in str(type_name.scalarType) else np.float32))
         except Exception:  # a type Vt cannot build from numpy: leave it blocked
             continue
-        attr_spec = _set(spec, name, type_name, vt_value, variability=attr.GetVariability(), custom=attr.IsCustom())
+        attr_spec = _set(spec, name, type_name, vt_value, variability=attr.GetVariability(), custom=attr.IsCustom(),
+                         time=sample_time)
         attr_spec.SetInfo("interpolation", new_interp)
         carried.add(name)
     return carried
@@ -661,11 +682,16 @@ def _resolved_array(attr: Usd.Attribute):
     return value if value is not None else []
 
 
-def _set(spec: Sdf.PrimSpec, name: str, type_name, value, *, variability=Sdf.VariabilityVarying, custom=False):
+def _set(spec: Sdf.PrimSpec, name: str, type_name, value, *, variability=Sdf.VariabilityVarying, custom=False,
+         time: float | None = None):
+    """Author ``value`` as the default, or as a time sample at ``time`` (varying attributes only)."""
     attr = spec.attributes.get(name)
     if attr is None:
         attr = Sdf.AttributeSpec(spec, name, type_name, variability, custom)
-    attr.default = value
+    if time is None or variability == Sdf.VariabilityUniform:
+        attr.default = value
+    else:
+        spec.layer.SetTimeSample(attr.path, float(time), value)
     return attr
 
 
