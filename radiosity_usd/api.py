@@ -12,6 +12,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 from . import __version__
+from .budget import check_memory
 from .errors import OutputError, SceneError, SchemaError
 from .scene import Scene
 from .solver import Settings, Solution, solve
@@ -209,10 +210,12 @@ def bake(
             scene.warnings.append(
                 f"{input_path}: no emitters{where} (no emissiveColor > 0 and no lights); the bake is all zero"
             )
+        memory = check_memory(scene, settings.resolved(scene), where=input_path)
         observer = None
         if snapshots is not None:
             observer = _snapshot_writer(input_path, scene, settings, snapshots, snapshot_every, snapshot_layers)
         solution = solve(scene, settings, progress=progress, observer=observer)
+        solution.stats["memory_estimate_bytes"] = memory["bytes"]
         t_solve = time.perf_counter()
         t_read_total += t_read - t_frame
         t_solve_total += t_solve - t_read
@@ -252,6 +255,7 @@ def bake(
         "color_space": scene.color_space,
         "settings": settings_dict,
         "settings_prim": settings_prim or "",
+        "warnings": list(dict.fromkeys(w for f in solved for w in f[1].warnings)),
         "flatten": flatten,
         "stats": stats,
         "units": {"radiance": "W sr^-1 m^-2", "metersPerUnit": scene.meters_per_unit},

@@ -3,7 +3,7 @@
     radiosity-usd bake INPUT -o OUTPUT [--flatten] [--max-edge M] [--tolerance T] ...
 
 Exit codes: 0 success, 1 a RadiosityError (one-line message on stderr),
-2 bad command line (argparse), 130 interrupted.
+2 bad command line (argparse), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM).
 """
 
 from __future__ import annotations
@@ -110,10 +110,25 @@ def _cmd_bake(args) -> int:
     return 0
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every ``finally`` and the atomic writer's
+    clean-up run: the output is then either absent or complete, never partial."""
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
 def main(argv=None) -> int:
+    import signal
+    import threading
+
     args = build_parser().parse_args(argv)
     logging.basicConfig(level=logging.WARNING if getattr(args, "verbose", False) else logging.ERROR,
                         format="%(levelname)s: %(message)s")
+    previous = None
+    if threading.current_thread() is threading.main_thread():
+        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
         if args.command == "bake":
             return _cmd_bake(args)
@@ -121,10 +136,12 @@ def main(argv=None) -> int:
     except RadiosityError as e:
         print(f"radiosity-usd: error: {e}", file=sys.stderr)
         return 1
-    except KeyboardInterrupt:
-        print("radiosity-usd: interrupted", file=sys.stderr)
-        return 130
-    return 2
+    except KeyboardInterrupt as e:
+        print("radiosity-usd: interrupted" + (" (SIGTERM)" if isinstance(e, Terminated) else ""), file=sys.stderr)
+        return 143 if isinstance(e, Terminated) else 130
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -281,3 +281,49 @@ def triangulate_faces(
             local = triangulate_polygon(p[verts])
             tris[tri_off[f] : tri_off[f + 1]] = verts[local]
     return np.ascontiguousarray(tris, dtype=np.int32), tri_face.astype(np.int32)
+
+
+def face_quality(
+    points: np.ndarray, face_offsets: np.ndarray, face_vertices: np.ndarray,
+    triangles: np.ndarray, triangle_face: np.ndarray, *, rel_tol: float = 1e-12,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Per face: (zero_area, non_planar, self_intersecting) boolean masks.
+
+    * zero_area: its triangles' total area is at most ``rel_tol`` times the
+      square of the face's largest extent (collapsed or collinear points);
+    * non_planar: a vertex lies farther than 1e-6 of the face's extent from the
+      plane through its centroid with the Newell normal (the triangulation
+      splits it into planar triangles);
+    * self_intersecting: the triangles cover more area than the polygon
+      encloses (a bow-tie, or a polygon folding over itself).
+    """
+    p = np.asarray(points, np.float64)
+    off = np.asarray(face_offsets, np.int64)
+    fv = np.asarray(face_vertices, np.int64)
+    F = off.shape[0] - 1
+    counts = np.diff(off)
+    face_of = np.repeat(np.arange(F), counts)
+    q = p[fv]
+    lo = np.full((F, 3), np.inf)
+    hi = np.full((F, 3), -np.inf)
+    np.minimum.at(lo, face_of, q)
+    np.maximum.at(hi, face_of, q)
+    extent = np.max(hi - lo, axis=1) if F else np.zeros(0)
+    tri_area = np.zeros(F)
+    if len(triangles):
+        np.add.at(tri_area, np.asarray(triangle_face, np.int64), triangle_areas(p, np.asarray(triangles)))
+    zero = tri_area <= rel_tol * extent * extent
+    vec = face_vector_areas(p, off, fv)
+    enclosed = np.linalg.norm(vec, axis=1)
+    self_int = (~zero) & (tri_area > enclosed * (1.0 + 1e-6) + rel_tol * extent * extent)
+    centroid = np.zeros((F, 3))
+    np.add.at(centroid, face_of, q)
+    centroid /= np.maximum(counts, 1)[:, None]
+    normal = vec / np.where(enclosed > 0, enclosed, 1.0)[:, None]
+    dist = np.abs(np.einsum("ij,ij->i", q - centroid[face_of], normal[face_of]))
+    worst = np.zeros(F)
+    np.maximum.at(worst, face_of, dist)
+    non_planar = (~zero) & (enclosed > 0) & (counts > 3) & (worst > 1e-6 * extent)
+    # a non-planar face's triangles always cover more than its projected (Newell) area
+    self_int &= ~non_planar
+    return zero, non_planar, self_int

@@ -56,7 +56,7 @@ from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade
 
 from ..color import DEFAULT_COLOR_SPACE, blackbody_rgb, color_space, convert_color
 from ..errors import RadiosityError, SceneError, SchemaError
-from ..geometry import polygon_area, triangulate_faces
+from ..geometry import face_quality, polygon_area, triangulate_faces
 from ..scene import (
     DEFAULT_REFLECTANCE,
     FACE_KIND_LIGHT,
@@ -581,18 +581,36 @@ class _StageReader:
         # CSR of the kept faces, reversed when flipping
         offsets_all = np.zeros(n_authored + 1, dtype=np.int64)
         np.cumsum(counts, out=offsets_all[1:])
-        kept = np.flatnonzero(keep)
-        kc = counts[kept]
-        offsets = np.zeros(kept.shape[0] + 1, dtype=np.int64)
-        np.cumsum(kc, out=offsets[1:])
-        n_corners = int(offsets[-1])
-        face_of = np.repeat(np.arange(kept.shape[0]), kc)
-        corner = np.arange(n_corners)
-        if flip:
-            corner = offsets[face_of] + offsets[face_of + 1] - 1 - corner
-        source_corner = offsets_all[kept][face_of] + (corner - offsets[face_of])
-        vertices = indices[source_corner]
-        triangles, triangle_face = triangulate_faces(world, offsets, vertices)
+
+        def kept_csr(keep):
+            kept = np.flatnonzero(keep)
+            kc = counts[kept]
+            offsets = np.zeros(kept.shape[0] + 1, dtype=np.int64)
+            np.cumsum(kc, out=offsets[1:])
+            face_of = np.repeat(np.arange(kept.shape[0]), kc)
+            corner = np.arange(int(offsets[-1]))
+            if flip:
+                corner = offsets[face_of] + offsets[face_of + 1] - 1 - corner
+            source_corner = offsets_all[kept][face_of] + (corner - offsets[face_of])
+            vertices = indices[source_corner]
+            triangles, triangle_face = triangulate_faces(world, offsets, vertices)
+            return kept, kc, offsets, source_corner, vertices, triangles, triangle_face
+
+        kept, kc, offsets, source_corner, vertices, triangles, triangle_face = kept_csr(keep)
+        zero, non_planar, self_int = face_quality(world, offsets, vertices, triangles, triangle_face)
+        if non_planar.any():
+            self.warn(f"{path}: {int(non_planar.sum())} non-planar face(s) (e.g. face {int(kept[non_planar][0])}) "
+                      "split into planar triangles")
+        if self_int.any():
+            self.warn(f"{path}: {int(self_int.sum())} self-intersecting face(s) (e.g. face "
+                      f"{int(kept[self_int][0])}) triangulated as drawn; their overlapping parts count twice")
+        if zero.any():
+            self.warn(f"{path}: {int(zero.sum())} zero-area face(s) (e.g. face {int(kept[zero][0])}) skipped")
+            keep[kept[zero]] = False
+            if not keep.any():
+                self.warn(f"{path}: mesh has no faces of non-zero area; skipped")
+                return None
+            kept, kc, offsets, source_corner, vertices, triangles, triangle_face = kept_csr(keep)
 
         opts = self.prim_options(prim)
         if opts.occluder_only:
