@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import logging
 import math
+import re
 import time
 from pathlib import Path
 
@@ -933,7 +934,9 @@ def test_corpus_entry_with_clamping(entry):
     if name in EXPECTED:
         exp = EXPECTED[name]
         assert len(scene.meshes) == exp["meshes"]
-        assert scene.n_faces == exp["faces"]
+        # the analyser counts every authored face; the reader skips zero-area ones with a warning
+        skipped = sum(int(m.group(1)) for w in scene.warnings if (m := re.search(r": (\d+) zero-area face", w)))
+        assert scene.n_faces + skipped == exp["faces"]
         assert len(scene.lights) == exp["lights"]
         if "ignored_lights" in exp:
             assert sum("is ignored (only Rect, Disk, Sphere and Cylinder" in w for w in scene.warnings) == exp["ignored_lights"]

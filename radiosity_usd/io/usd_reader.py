@@ -263,7 +263,22 @@ class _StageReader:
     def get(self, attr: Usd.Attribute):
         if not attr:
             return None
-        return attr.Get(self.time_for(attr))
+        value = attr.Get(self.time_for(attr))
+        if isinstance(value, Sdf.UnregisteredValue):
+            raise SceneError(f"{attr.GetPath()}: the value's type {attr.GetTypeName()!s} is not one USD knows; "
+                             "fix the attribute's type")
+        return value
+
+    def get_array(self, attr: Usd.Attribute, dtype, what: str):
+        """``get`` as a numpy array of ``dtype``; SceneError naming the attribute if it is not one."""
+        value = self.get(attr)
+        if value is None:
+            return None
+        try:
+            return np.array(value, dtype=dtype)
+        except (TypeError, ValueError):
+            raise SceneError(f"{attr.GetPath()}: {what} is not numeric (type {attr.GetTypeName()!s}); "
+                             "fix the attribute") from None
 
     def world_from_local(self, prim: Usd.Prim) -> np.ndarray:
         if self.time is None:
@@ -529,15 +544,17 @@ class _StageReader:
     def _read_mesh(self, prim: Usd.Prim) -> tuple[_Block, MeshInfo] | None:
         mesh = UsdGeom.Mesh(prim)
         path = str(prim.GetPath())
-        pts = self.get(mesh.GetPointsAttr())
-        fvc = self.get(mesh.GetFaceVertexCountsAttr())
-        fvi = self.get(mesh.GetFaceVertexIndicesAttr())
-        if pts is None or fvc is None or fvi is None or len(pts) == 0 or len(fvc) == 0:
+        pts = self.get_array(mesh.GetPointsAttr(), np.float64, "points")
+        fvc = self.get_array(mesh.GetFaceVertexCountsAttr(), np.int64, "faceVertexCounts")
+        fvi = self.get_array(mesh.GetFaceVertexIndicesAttr(), np.int64, "faceVertexIndices")
+        if pts is None or fvc is None or fvi is None or pts.size == 0 or fvc.size == 0:
             self.warn(f"{path}: mesh has no points or no faces; skipped")
             return None
-        local = np.array(pts, dtype=np.float64).reshape(-1, 3)
-        counts = np.array(fvc, dtype=np.int64).ravel()
-        indices = np.array(fvi, dtype=np.int64).ravel()
+        if pts.size % 3:
+            raise SceneError(f"{path}: points hold {pts.size} numbers, not triples; fix the mesh points")
+        local = pts.reshape(-1, 3)
+        counts = fvc.ravel()
+        indices = fvi.ravel()
         n_pts, n_authored = local.shape[0], counts.shape[0]
         if counts.min() < 0:
             raise SceneError(f"{path}: faceVertexCounts has negative entries; fix the mesh topology")
