@@ -33,6 +33,7 @@ from .kernels.bsp import (
     STACK_SIZE,
     bsp_closest_hit_batch,
     bsp_occluded_batch,
+    pack_triangles,
 )
 
 #: Deepest tree the builder makes (nodes on the longest root-to-leaf path).
@@ -56,7 +57,7 @@ DEGENERATE_REL_TOL = 1e-20
 
 #: Coplanar triangles kept at a node; a larger set (a meshed wall) is handed
 #: down to a child and sorted there by in-plane splits along its edges.
-COPLANAR_MAX = 8
+COPLANAR_MAX = 4
 
 # References classified per numpy call in the build (bounds its memory).
 _CHUNK = 1 << 16
@@ -114,6 +115,19 @@ class BSPTree:
         return (self.node_plane, self.node_front, self.node_back, self.node_first,
                 self.node_count, self.node_tris, self.v0, self.e1, self.e2)
 
+    def packed(self) -> tuple:
+        """The solver's layout ``(node_plane, node_link, node_tris, tri_data)``
+        (see :func:`radiosity_usd.kernels.bsp.bsp_occluded_packed`); made once."""
+        p = self._stats.get("_packed")
+        if p is None:
+            link = np.ascontiguousarray(np.stack([self.node_front, self.node_back, self.node_first,
+                                                  self.node_count], axis=1).astype(np.int32))
+            if link.shape[0] == 0:
+                link = np.zeros((0, 4), np.int32)
+            p = (self.node_plane, link, self.node_tris, pack_triangles(self.v0, self.e1, self.e2))
+            self._stats["_packed"] = p
+        return p
+
     def stats(self) -> dict:
         """Size and build statistics (plain Python numbers)."""
         leaves = (self.node_front < 0) & (self.node_back < 0)
@@ -131,7 +145,7 @@ class BSPTree:
             max_node_triangles=int(self.node_count.max()) if self.n_nodes else 0,
             tolerance=float(self.tolerance),
         )
-        out.update(self._stats)
+        out.update({k: v for k, v in self._stats.items() if not k.startswith("_")})
         return out
 
     def occluded(self, origins, targets, eps: float = 1e-9) -> np.ndarray:
@@ -172,7 +186,7 @@ def _rays(a, name):
     return np.ascontiguousarray(a.reshape(-1, 3)), shape
 
 
-def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 8,
+def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
               leaf_size: int = 1, max_depth: int = MAX_DEPTH) -> BSPTree:
     """Build a BSP tree whose planes are spanned by the scene's triangles.
 
@@ -416,26 +430,28 @@ def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 8,
 
 
 def hemicube_item_buffer(centre, normal, resolution, near, tree: BSPTree, triangle_face):
-    """The hemicube of one point: ``(ids, depth, cons_z, cons_f)``.
+    """The hemicube of one point: ``(ids, tri, depth, cons_z, cons_f)``.
 
     centre : (3,) the eye (a subsource's centroid), length units.
     normal : (3,) unit, the top face's view direction.
     resolution : even pixel count along a face's edge; near : near-plane depth.
     tree, triangle_face : the occluders (the BSP's triangles) and their face ids.
-    See :func:`radiosity_usd.kernels.hemicube.render_hemicubes` for the arrays
-    (here without the leading hemicube axis).
+    See :func:`radiosity_usd.kernels.hemicube.render_item_buffers` for the
+    arrays; each has a leading hemicube axis of length 1 (the layout
+    :func:`radiosity_usd.kernels.hemicube.classify_vertex` reads).
     """
-    from .kernels.hemicube import render_hemicubes
+    from .kernels.hemicube import PRETEST_CANDIDATES, render_item_buffers
 
     R = int(resolution)
     if R < 2 or R % 2:
         raise ValueError(f"resolution must be even, got {resolution}")
     ids = np.empty((1, 5, R, R), np.int32)
+    tri = np.empty((1, 5, R, R), np.int32)
     depth = np.empty((1, 5, R, R))
-    cons_z = np.empty((1, 5, R, R, 2))
-    cons_f = np.empty((1, 5, R, R, 2), np.int32)
+    cons_z = np.empty((1, 5, R, R, PRETEST_CANDIDATES))
+    cons_f = np.empty((1, 5, R, R, PRETEST_CANDIDATES), np.int32)
     c = np.ascontiguousarray(np.asarray(centre, np.float64).reshape(1, 3))
     n = np.ascontiguousarray(np.asarray(normal, np.float64).reshape(1, 3))
-    render_hemicubes(c, n, R, float(near), tree.v0, tree.e1, tree.e2,
-                     np.ascontiguousarray(triangle_face, dtype=np.int32), ids, depth, cons_z, cons_f)
-    return ids[0], depth[0], cons_z[0], cons_f[0]
+    render_item_buffers(c, n, R, float(near), tree.v0, tree.e1, tree.e2,
+                        np.ascontiguousarray(triangle_face, dtype=np.int32), ids, tri, depth, cons_z, cons_f)
+    return ids, tri, depth, cons_z, cons_f

@@ -29,7 +29,7 @@ import numpy as np
 
 from .accel import BSPTree, build_bsp
 from .errors import SolverError
-from .kernels.hemicube import hemicube_frame, render_hemicubes
+from .kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
 from .kernels.shoot import count_front, gather_to_elements, node_unshot, select_subsources, shoot, shoot_hemicubes
 from .meshing import LUMINANCE, ReceiverMesh, build_receiver_mesh
 from .scene import FACE_KIND_LIGHT, Scene
@@ -38,6 +38,12 @@ from .surface_values import apply_textures
 
 #: values of ``Settings.visibility``
 VISIBILITY_METHODS = ("rays", "hemicube+rays", "auto")
+
+#: values of ``Settings.subdivision``
+SUBDIVISION_METHODS = ("uniform", "adaptive")
+
+#: values of ``Settings.method``: the whole-solver form-factor methods (radiosity_usd/methods.py)
+SOLVER_METHODS = ("hybrid", "hemicube", "wallace")
 
 #: memory for the hemicubes of one batch (bytes)
 HEMICUBE_BATCH_BYTES = 64 << 20
@@ -80,11 +86,19 @@ class Settings:
     hemicube_resolution: int = 128
     """Pixels along a hemicube face's edge (even, >= 8)."""
     hemicube_visible_radius: int = -1
-    """Pre-test rule for "visible": -1 (default) the exact conservative-coverage
-    test (no other face reaches the vertex's pixel nearer than the vertex);
-    r >= 0 the item-buffer rule, the vertex's polygon in every pixel within
-    Chebyshev radius r (0: the thesis' single pixel; 1: with its 8
-    neighbours), which is resolution-dependent (see issue 3)."""
+    """Pre-test rule for "visible": -1 (default) the exact test (every triangle
+    that meets the vertex's pixel nearer than the vertex misses the segment;
+    docs/visibility.md); r >= 0 the item-buffer rule, the vertex's polygon in
+    every pixel within Chebyshev radius r (0: the thesis' single pixel; 1:
+    with its 8 neighbours), which is resolution-dependent (see issue 3)."""
+    subdivision: str = "uniform"
+    """Receiver meshing (``SUBDIVISION_METHODS``): ``"uniform"`` every element edge
+    <= max_edge, meshed once; ``"adaptive"`` max_edge is the coarse start, refined
+    at every shot along shadow boundaries and radiosity gradients (radiosity_usd/subdivide.py)."""
+    method: str = "hybrid"
+    """Whole-solver method (``SOLVER_METHODS``): ``"hybrid"`` this module (thesis ch. 4);
+    ``"hemicube"`` Cohen & Greenberg element radiosity; ``"wallace"`` ray-traced disks
+    (radiosity_usd/methods.py)."""
 
     def resolved(self, scene: Scene) -> "Settings":
         s = Settings(**asdict(self))
@@ -103,6 +117,10 @@ class Settings:
             raise SolverError(f"setting area_threshold must be a positive area in m^2, got {s.area_threshold!r}")
         if not (0 < s.tolerance < 1):
             raise SolverError(f"setting tolerance must lie in (0, 1), got {s.tolerance!r}")
+        if s.subdivision not in SUBDIVISION_METHODS:
+            raise SolverError(f"setting subdivision must be one of {', '.join(SUBDIVISION_METHODS)}, got {s.subdivision!r}")
+        if s.method not in SOLVER_METHODS:
+            raise SolverError(f"setting method must be one of {', '.join(SOLVER_METHODS)}, got {s.method!r}")
         if s.visibility not in VISIBILITY_METHODS:
             raise SolverError(f"setting visibility must be one of {', '.join(VISIBILITY_METHODS)}, got {s.visibility!r}")
         r = s.hemicube_resolution
@@ -179,22 +197,32 @@ def vertex_faces(mesh: ReceiverMesh):
 
 @dataclass(frozen=True)
 class VisibilityCost:
-    """Constants of :func:`visibility_cost`, seconds on the 2-core development
-    machine (measured with ``benchmarks/visibility.py --calibrate``)."""
+    """Constants of :func:`visibility_cost`: seconds on the 2-core development
+    machine, fitted to ``benchmarks/visibility.py --calibrate`` (thesis room
+    and furniture room, R = 64 and 128; see docs/visibility.md).  Only their
+    ratios matter; :func:`shoot_progressive` rescales each mode's prediction
+    by what its shots actually took."""
 
-    ray_s: float = 1.0e-6
-    """One BSP visibility ray with its form factor (thesis room: 0.9-1.1 us)."""
-    lookup_s: float = 1.0e-7
-    """One pre-test look-up."""
-    pixel_s: float = 1.2e-7
-    """Clearing and filling one hemicube pixel, both buffers (3 R^2 per hemicube;
-    thesis room, R = 128: 7 ms per hemicube)."""
+    ray_s: float = 1.1e-6
+    """One BSP visibility ray among 1000 occluder triangles (furniture room)."""
+    ray_exponent: float = 0.8
+    """Ray cost grows as (triangles / 1000) ** ray_exponent (thesis room,
+    194 triangles: 0.4 us, a quarter of the furniture room's)."""
+    lookup_s: float = 2.2e-7
+    """One pre-test look-up (projection, candidate list, its triangle tests):
+    a fifth of a ray here, as the ray's own triangle test confirms every answer."""
+    pixel_s: float = 2.3e-7
+    """Clearing and filling one hemicube pixel, all buffers (3 R^2 per hemicube;
+    furniture room: 7 ms at R = 64, 18 ms at R = 128)."""
     triangle_s: float = 5.0e-6
     """Transforming, clipping and setting up one triangle on the five faces."""
-    hemicube_s: float = 2.0e-4
+    hemicube_s: float = 1.0e-3
     """Fixed cost of one hemicube (kernel launches, reductions)."""
-    ambiguous: float = 0.25
+    ambiguous: float = 0.1
     """Fraction of pre-tested pairs left ambiguous before any has been measured."""
+    margin: float = 1.25
+    """``auto`` takes the hybrid only when predicted this many times cheaper:
+    the benchmark's repeated timings on the shared machine spread by ~20 %."""
 
 
 def visibility_cost(n_tests: int, n_subsources: int, n_triangles: int, resolution: int,
@@ -202,24 +230,27 @@ def visibility_cost(n_tests: int, n_subsources: int, n_triangles: int, resolutio
     """Predicted seconds ``(rays, hemicube+rays)`` of one shot's visibility.
 
     A shot tests ``n_tests`` (subsource, vertex) pairs (receivers in front of
-    each of its ``n_subsources`` subsources).  Pure rays cost one ray per pair.
-    The hybrid renders one hemicube per subsource (a fixed part, every
-    occluder triangle set up, ``3 R^2`` pixels cleared and filled), looks up
-    every pair, and still casts a ray for the ambiguous fraction:
+    each of its ``n_subsources`` subsources).  Pure rays cost one ray per pair,
+    ``ray = ray_s (n_triangles / 1000) ** ray_exponent``.  The hybrid renders
+    one hemicube per subsource (a fixed part, every occluder triangle set up,
+    ``3 R^2`` pixels cleared and filled), looks up every pair, and still casts
+    a ray for the ambiguous fraction:
 
-        rays    = n_tests * ray_s
+        rays    = n_tests * ray
         hybrid  = n_subsources * (hemicube_s + n_triangles * triangle_s + 3 R^2 * pixel_s)
-                  + n_tests * (lookup_s + ambiguous * ray_s)
+                  + n_tests * (lookup_s + ambiguous * ray)
 
-    Pairs that descend into a subsource's children (near receivers) cost the
-    same in both modes and are left out.  So the hybrid pays once its saved
-    rays, ``n_tests (1 - ambiguous) ray_s``, exceed the hemicubes' set-up: on
-    a few hundred vertices it does not (thesis Fig. 4.1: 796 vertices), on
-    thousands it does.
+    The form factors of visible pairs and the pairs that descend into a
+    subsource's children (near receivers) cost the same in both modes and are
+    left out.  So the hybrid pays once its saved rays, ``n_tests ((1 -
+    ambiguous) ray - lookup_s)``, exceed the hemicubes' set-up: on a few
+    hundred vertices it does not (thesis Fig. 4.1: 796 vertices), on many
+    thousands it does; and never while a ray costs less than a look-up.
     """
-    rays = n_tests * c.ray_s
+    ray = c.ray_s * (max(n_triangles, 1) / 1000.0) ** c.ray_exponent
+    rays = n_tests * ray
     hybrid = (n_subsources * (c.hemicube_s + n_triangles * c.triangle_s + 3.0 * resolution * resolution * c.pixel_s)
-              + n_tests * (c.lookup_s + ambiguous * c.ray_s))
+              + n_tests * (c.lookup_s + ambiguous * ray))
     return rays, hybrid
 
 
@@ -231,6 +262,14 @@ def solve(scene: Scene, settings: Settings | None = None, *, progress=None, obse
     vertex radiosity (a fresh array), e.g. to write snapshots.
     """
     settings = (settings or Settings()).resolved(scene)
+    if settings.method != "hybrid":
+        from .methods import SOLVERS
+
+        return SOLVERS[settings.method](scene, settings, progress=progress, observer=observer)
+    if settings.subdivision == "adaptive":
+        from .subdivide import solve_adaptive
+
+        return solve_adaptive(scene, settings, progress=progress, observer=observer)
     t0 = time.perf_counter()
     mesh = build_receiver_mesh(
         scene,
@@ -276,14 +315,16 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             raise SolverError("the hemicube pre-test needs the scene face of every occluder triangle "
                               "(pass occluder_face=occluder_faces(scene))")
         occluder_face = np.ascontiguousarray(occluder_face, dtype=np.int32)
-        (vf_start, vf_stop, vf_faces), (pf_start, pf_stop, pf_faces) = vertex_faces(mesh)
+        (vf_start, vf_stop, vf_faces), _ = vertex_faces(mesh)
         R = int(settings.hemicube_resolution)
         # hemicubes rendered at once (one parallel region each way), within a memory budget
-        batch = max(1, min(64, HEMICUBE_BATCH_BYTES // (5 * R * R * 36)))
+        C = PRETEST_CANDIDATES
+        batch = max(1, min(64, HEMICUBE_BATCH_BYTES // (5 * R * R * (16 + 12 * C))))
         hc_ids = np.empty((batch, 5, R, R), np.int32)
+        hc_tri = np.empty((batch, 5, R, R), np.int32)
         hc_depth = np.empty((batch, 5, R, R))
-        hc_cz = np.empty((batch, 5, R, R, 2))
-        hc_cf = np.empty((batch, 5, R, R, 2), np.int32)
+        hc_cz = np.empty((batch, 5, R, R, C))
+        hc_cf = np.empty((batch, 5, R, R, C), np.int32)
         hc_frames = np.empty((batch, 3, 3))
         acc = np.zeros((V, 3))
         pretest_counts = np.zeros((V, 3), np.int64)
@@ -310,7 +351,12 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     total_subs = 0
     hc_shots = 0
     hc_count = np.zeros(3, np.int64)  # pre-test answers so far: ambiguous, invisible, visible
+    scale = [1.0, 1.0]  # auto: measured / predicted seconds of rays, hybrid
+    measured = [0.0, 0.0]
+    expected = [0.0, 0.0]
+    n_tests = 0
     n_tri = int(bsp.v0.shape[0])
+    packed = bsp.packed()  # the BSP in the layout the shot kernels walk
     residual = 1.0
     t_vis = 0.0
     while True:
@@ -336,7 +382,12 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             tested = int(hc_count.sum())
             amb = hc_count[0] / tested if tested else VisibilityCost.ambiguous
             c_rays, c_hc = visibility_cost(n_tests, k, n_tri, settings.hemicube_resolution, amb)
-            use_hc = c_hc < c_rays
+            # in-run calibration: each prediction scaled by measured / predicted
+            # seconds of that mode's shots so far (of the other mode's while
+            # one has not run: a speed factor of this machine and scene)
+            s_rays = scale[0] if expected[0] > 0 else scale[1]
+            s_hc = scale[1] if expected[1] > 0 else scale[0]
+            use_hc = c_hc * s_hc * VisibilityCost.margin < c_rays * s_rays
         t0 = time.perf_counter()
         if use_hc:
             acc[:] = 0.0
@@ -347,8 +398,9 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
                 cen = np.ascontiguousarray(mesh.node_centroid[sel])
                 nrm = np.ascontiguousarray(mesh.node_normal[sel])
                 m = s1 - s0
-                render_hemicubes(cen, nrm, R, settings.ray_epsilon, bsp.v0, bsp.e1, bsp.e2, occluder_face,
-                                 hc_ids[:m], hc_depth[:m], hc_cz[:m], hc_cf[:m])
+                # near plane below eps / sqrt(3): every hit a ray counts is rendered
+                render_item_buffers(cen, nrm, R, 0.5 * settings.ray_epsilon, bsp.v0, bsp.e1, bsp.e2, occluder_face,
+                                    hc_ids[:m], hc_tri[:m], hc_depth[:m], hc_cz[:m], hc_cf[:m])
                 for h in range(m):
                     hc_frames[h] = hemicube_frame(*nrm[h])
                 shoot_hemicubes(
@@ -356,11 +408,9 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
                     mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
                     mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
                     subs, s0, s1, near2, settings.ray_epsilon,
-                    bsp.node_plane, bsp.node_front, bsp.node_back, bsp.node_first, bsp.node_count, bsp.node_tris,
-                    bsp.v0, bsp.e1, bsp.e2,
-                    hc_ids, hc_depth, hc_cz, hc_cf, hc_frames, R, vf_start, vf_stop, vf_faces,
-                    pf_start, pf_stop, pf_faces, settings.hemicube_visible_radius, HEMICUBE_INVISIBLE_RADIUS,
-                    acc, rays, pretest_counts,
+                    *packed,
+                    hc_ids, hc_tri, hc_cz, hc_cf, hc_frames, R, vf_start, vf_stop, vf_faces,
+                    settings.hemicube_visible_radius, HEMICUBE_INVISIBLE_RADIUS, acc, rays, pretest_counts,
                 )
             np.multiply(mesh.vertex_reflectance, acc, out=d_rad)
             hc_count = pretest_counts.sum(axis=0)
@@ -371,11 +421,17 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
                 mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
                 mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
                 subs, k, near2, settings.ray_epsilon,
-                bsp.node_plane, bsp.node_front, bsp.node_back, bsp.node_first, bsp.node_count, bsp.node_tris,
-                bsp.v0, bsp.e1, bsp.e2,
+                *packed,
                 d_rad, rays,
             )
-        t_vis += time.perf_counter() - t0
+        dt = time.perf_counter() - t0
+        t_vis += dt
+        if mode == "auto" and n_tests > 0:
+            # the predicted time of the mode just run (before scaling)
+            i = 1 if use_hc else 0
+            measured[i] += dt
+            expected[i] += c_hc if use_hc else c_rays
+            scale[i] = measured[i] / expected[i] if expected[i] > 0 else 1.0
         l0, l1 = int(mesh.patch_leaf_start[p]), int(mesh.patch_leaf_stop[p])
         unshot[l0:l1] = 0.0
         gather_to_elements(mesh.element_vertices, d_rad, unshot)

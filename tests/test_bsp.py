@@ -27,7 +27,10 @@ from radiosity_usd.kernels.bsp import (
     STACK_SIZE,
     brute_closest_hit,
     brute_closest_hit_batch,
+    bsp_occluded_segments,
+    bsp_occluded_segments_packed,
     ray_triangle,
+    ray_triangle_packed,
 )
 
 EPS = 1e-9  # segment end margin of occluded()
@@ -420,3 +423,37 @@ def test_wrapper_shapes_and_nan_rays():
     assert tree.closest_hit(o, q - o)[1][0, 0] == -1
     with pytest.raises(ValueError):
         tree.occluded(o[..., :2], q[..., :2])
+
+
+@SETTINGS
+@given(seed=st.integers(0, 2**32 - 1), n_target=st.integers(100, 600), grid=st.sampled_from([None, 4]))
+def test_packed_layout_answers_exactly_like_the_unpacked_walk_and_brute_force(seed, n_target, grid):
+    """The solver's packed kernel (issue 3) runs the same walk with the same
+    triangle arithmetic: the same answers as the unpacked kernel bit for bit,
+    ray_triangle_packed the same t, and brute force's answer wherever that is
+    not decided by a grazing triangle."""
+    rng = np.random.default_rng(seed)
+    V, T = box_room(n_target, rng, grid)
+    tree = build_bsp(V, T, seed=seed)
+    o, q = segments(V, T, 256, rng, snap=grid)
+    eps_len = 1e-9 * float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    packed = tree.packed()
+    a = bsp_occluded_segments_packed(o, q, eps_len, *packed)
+    assert np.array_equal(a, bsp_occluded_segments(o, q, eps_len, *tree.arrays()))
+    d = q - o
+    tri_data = packed[3]
+    for r in range(0, o.shape[0], 7):
+        for k in range(0, tree.v0.shape[0], 5):
+            t1 = ray_triangle(*o[r], *d[r], tree.v0, tree.e1, tree.e2, k)
+            t2 = ray_triangle_packed(*o[r], *d[r], tri_data, k)
+            assert t1 == t2 or (np.isnan(t1) and np.isnan(t2))
+    with np.errstate(divide="ignore"):  # zero-length segments: an empty interval
+        m = eps_len / np.linalg.norm(d, axis=1)
+    for r in range(o.shape[0]):
+        keep = np.flatnonzero(~_grazing(V, T, d[r])).astype(np.int32)
+        _, kb = brute_closest_hit(*o[r], *d[r], m[r], 1.0 - m[r], keep, tree.v0, tree.e1, tree.e2)
+        if kb >= 0:
+            assert a[r], f"ray {r}: missed the hit on triangle {kb}"
+        _, ka = brute_closest_hit(*o[r], *d[r], m[r], 1.0 - m[r], tree.node_tris, tree.v0, tree.e1, tree.e2)
+        if a[r]:
+            assert ka >= 0, f"ray {r}: reported a hit brute force does not find"

@@ -15,7 +15,14 @@ from radiosity_usd.cli import build_parser
 from radiosity_usd.errors import SolverError
 from radiosity_usd.io.usd_reader import read_stage
 from radiosity_usd.accel import hemicube_item_buffer
-from radiosity_usd.kernels.hemicube import face_axes, hemicube_frame
+from radiosity_usd.kernels.bsp import pack_triangles, ray_triangle_packed
+from radiosity_usd.kernels.hemicube import (
+    HC_INVISIBLE,
+    HC_VISIBLE,
+    classify_vertex,
+    face_axes,
+    hemicube_frame,
+)
 from radiosity_usd.kernels.shoot import pretest_and_rays
 from radiosity_usd.meshing import build_receiver_mesh
 from radiosity_usd.scene import scene_from_polygons
@@ -41,8 +48,8 @@ class _Tris:
 
 
 def _item_buffer(points, triangles, faces, c, n, R, near=1e-9):
-    ids, depth, _, _ = hemicube_item_buffer(c, n, R, near, _Tris(np.asarray(points, float), triangles), faces)
-    return ids, depth
+    ids, _, depth, _, _ = hemicube_item_buffer(c, n, R, near, _Tris(np.asarray(points, float), triangles), faces)
+    return ids[0], depth[0]
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
@@ -115,7 +122,7 @@ def _pairs(scene, max_edge, R, nodes=None, vis_radius=-1, seed=0, n_nodes=12):
     mesh = build_receiver_mesh(scene, st.max_edge)
     bsp = build_occluders(scene)
     of = occluder_faces(scene)
-    (vs, ve, vf), (ps, pe, pf) = vertex_faces(mesh)
+    (vs, ve, vf), _ = vertex_faces(mesh)
     if nodes is None:
         rng = np.random.default_rng(seed)
         nodes = rng.choice(mesh.node_area.shape[0], size=n_nodes, replace=False)
@@ -124,11 +131,11 @@ def _pairs(scene, max_edge, R, nodes=None, vis_radius=-1, seed=0, n_nodes=12):
     out_pre, out_ray = [], []
     for n in nodes:
         c, nn = mesh.node_centroid[n], mesh.node_normal[n]
-        ids, depth, cz, cf = hemicube_item_buffer(c, nn, R, st.ray_epsilon, bsp, of)
+        ids, tri, _, cz, cf = hemicube_item_buffer(c, nn, R, 0.5 * st.ray_epsilon, bsp, of)
         pretest_and_rays(mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points,
                          mesh.node_normal, mesh.node_centroid, mesh.node_area, np.zeros_like(mesh.node_child_count),
-                         n, 1.0, st.ray_epsilon, *bsp.arrays(), ids, depth, cz, cf, hemicube_frame(*nn), R,
-                         vs, ve, vf, ps, pe, pf, vis_radius, HEMICUBE_INVISIBLE_RADIUS, pre, ray)
+                         n, 1.0, st.ray_epsilon, *bsp.packed(), ids, tri, cz, cf, hemicube_frame(*nn)[None], R,
+                         vs, ve, vf, vis_radius, HEMICUBE_INVISIBLE_RADIUS, pre, ray)
         m = pre > -2
         out_pre.append(pre[m].copy())
         out_ray.append(ray[m].copy())
@@ -155,6 +162,65 @@ def test_pretest_classifies_like_rays(name, R):
         f"{np.sum(pre[resolved] != ray[resolved])} of {resolved.sum()} pairs differ")
     # both answers occur: the scenes have shadows
     assert (pre == 0).any() and (pre == 1).any()
+
+
+@pytest.mark.parametrize("R", [8, 16, 32])
+@pytest.mark.parametrize("axis", [0, 1])
+def test_pretest_at_the_border_of_a_hemicube_face(R, axis):
+    """Receivers seen exactly along the edge between the top face and a side
+    face, behind a blocker that lies on the side face's side and only touches
+    that edge: the pre-test must never call them visible where the ray is
+    blocked (nor invisible where it is not).  A blocker touching a face's
+    border from outside was once left out of the border pixels."""
+    frame = hemicube_frame(0.0, 0.0, 1.0)
+    side = frame[axis]  # the top face's right (axis 0) or up (axis 1) direction
+    other = frame[1 - axis]
+    # blocker: a quad in z = 1 on the far side of the line c + side + s other
+    # (the 45 degree edge), touching it; a floor at z = 3 behind everything
+    quad = [side * 1.0 + other * -0.6, side * 1.6 + other * -0.6, side * 1.6 + other * 0.6, side * 1.0 + other * 0.6]
+    P = np.array([q + np.array([0, 0, 1.0]) for q in quad] + [[-5, -5, 3.0], [5, -5, 3.0], [5, 5, 3.0], [-5, 5, 3.0]])
+    T = np.array([[0, 1, 2], [0, 2, 3], [4, 5, 6], [4, 6, 7]], np.int32)
+    tris = _Tris(P, T)
+    faces = np.array([0, 0, 1, 1], np.int32)
+    ids, tri, _, cz, cf = hemicube_item_buffer(np.zeros(3), np.array([0, 0, 1.0]), R, 0.5e-9, tris, faces)
+    tri_data = pack_triangles(tris.v0, tris.e1, tris.e2)
+    frames = frame[None]
+    s = np.linspace(-0.9, 0.9, 37)
+    targets = [3.0 * (side + x * other + np.array([0, 0, 1.0])) for x in s]  # on the floor, along the edge
+    vf_start = np.zeros(1, np.int64)
+    vf_stop = np.ones(1, np.int64)
+    vf_faces = np.array([1], np.int32)
+    blocked_seen = 0
+    for p in targets:
+        d = p.astype(float)
+        m = 1e-9 / np.linalg.norm(d)
+        ts = [ray_triangle_packed(0.0, 0.0, 0.0, *d, tri_data, k) for k in range(4)]
+        blocked = any(m < t < 1 - m for t in ts)
+        got = classify_vertex(0, ids, tri, cz, cf, frames, 0.0, 0.0, 0.0, *d, m, 1 - m, R,
+                              vf_start, vf_stop, vf_faces, 0, -1, HEMICUBE_INVISIBLE_RADIUS, tri_data)
+        if blocked:
+            blocked_seen += 1
+            assert got != HC_VISIBLE, p
+        else:
+            assert got != HC_INVISIBLE, p
+    assert blocked_seen > 10  # the blocker's edge does cover receivers
+
+
+@pytest.mark.slow
+def test_thesis_room_modes_agree_shot_by_shot():
+    """The first shots of the thesis room (issue 3's scene: lights, then wall
+    and furniture patches as shooters) give bit-identical radiosity with and
+    without the pre-test, and the pre-test decides most pairs."""
+    from radiosity_usd.io import rooms
+
+    scene = read_stage(SAMPLES / "thesis_room.usda")
+    base = dict(max_edge=rooms.THESIS_ROOM_MAX_EDGE, max_shots=12)
+    ref = solve(scene, Settings(visibility="rays", **base))
+    hyb = solve(scene, Settings(visibility="hemicube+rays", **base))
+    assert np.array_equal(hyb.radiosity, ref.radiosity)
+    s = hyb.stats
+    decided = s["pretest_visible"] + s["pretest_invisible"]
+    assert decided > 0.85 * (decided + s["pretest_ambiguous"])
 
 
 def test_thesis_single_pixel_rule_is_resolution_dependent():

@@ -555,3 +555,203 @@ def bsp_occluded_segments(origins, targets, eps_len,
         out[r] = bsp_occluded(ox, oy, oz, dx, dy, dz, m, 1.0 - m,
                               node_plane, node_front, node_back, node_first, node_count, node_tris, v0, e1, e2)
     return out
+
+
+# ---------------------------------------------------------------------------
+# The solver's packed layout (issue 3: ray throughput).  Same tree, same
+# arithmetic, fewer memory streams:
+#
+# * ``node_plane (N, 4) float64`` as above;
+# * ``node_link (N, 4) int32`` -- ``[front, back, first, count]`` in one row;
+# * ``tri_data (T, 10) float64`` -- per triangle ``v0, e1, e2`` and
+#   ``|e1|^2 |e2|^2`` (the part of ray_triangle's parallelism scale that does
+#   not depend on the ray, rounded exactly as ray_triangle rounds it), so a
+#   triangle test reads one contiguous row;
+# * ``node_tris`` as above (rows of ``tri_data``).
+#
+# :func:`ray_triangle_packed` returns bit-identical ``t`` to
+# :func:`ray_triangle`, so :func:`bsp_occluded_packed` answers exactly as
+# :func:`bsp_occluded` and as brute force (tests/test_bsp.py checks both).
+# ---------------------------------------------------------------------------
+
+
+def pack_triangles(v0, e1, e2):
+    """``tri_data (T, 10)`` of the packed layout from corner and edge arrays."""
+    v0 = np.asarray(v0, np.float64)
+    e1 = np.asarray(e1, np.float64)
+    e2 = np.asarray(e2, np.float64)
+    out = np.empty((v0.shape[0], 10))
+    out[:, 0:3] = v0
+    out[:, 3:6] = e1
+    out[:, 6:9] = e2
+    a = (e1[:, 0] * e1[:, 0] + e1[:, 1] * e1[:, 1]) + e1[:, 2] * e1[:, 2]
+    b = (e2[:, 0] * e2[:, 0] + e2[:, 1] * e2[:, 1]) + e2[:, 2] * e2[:, 2]
+    out[:, 9] = a * b
+    return out
+
+
+@njit
+def ray_triangle_packed(ox, oy, oz, dx, dy, dz, tri_data, k):
+    """:func:`ray_triangle` on row ``k`` of ``tri_data`` (same operations, same result)."""
+    ax = tri_data[k, 3]
+    ay = tri_data[k, 4]
+    az = tri_data[k, 5]
+    bx = tri_data[k, 6]
+    by = tri_data[k, 7]
+    bz = tri_data[k, 8]
+    px = dy * bz - dz * by
+    py = dz * bx - dx * bz
+    pz = dx * by - dy * bx
+    det = ax * px + ay * py + az * pz
+    scale2 = tri_data[k, 9] * (dx * dx + dy * dy + dz * dz)
+    if not (det * det > PARALLEL_SIN * PARALLEL_SIN * scale2):
+        return np.inf
+    inv = 1.0 / det
+    sx = ox - tri_data[k, 0]
+    sy = oy - tri_data[k, 1]
+    sz = oz - tri_data[k, 2]
+    u = (sx * px + sy * py + sz * pz) * inv
+    if not (u >= -BARY_EPS and u <= 1.0 + BARY_EPS):
+        return np.inf
+    qx = sy * az - sz * ay
+    qy = sz * ax - sx * az
+    qz = sx * ay - sy * ax
+    v = (dx * qx + dy * qy + dz * qz) * inv
+    if not (v >= -BARY_EPS and u + v <= 1.0 + BARY_EPS):
+        return np.inf
+    t = (bx * qx + by * qy + bz * qz) * inv
+    if not (t >= 0.0):
+        return np.inf
+    return t
+
+
+@njit
+def bsp_occluded_packed(ox, oy, oz, dx, dy, dz, t_min, t_max, node_plane, node_link, node_tris, tri_data):
+    """:func:`bsp_occluded` on the packed layout: the same walk (direction
+    pruning, any-hit), with the per-ray parts of the slab tolerance hoisted."""
+    if node_plane.shape[0] == 0 or not (t_min < t_max):
+        return False
+    stack_node = carray(_stack_i64(STACK_SIZE), STACK_SIZE)
+    stack_lo = carray(_stack_f64(STACK_SIZE), STACK_SIZE)
+    stack_hi = carray(_stack_f64(STACK_SIZE), STACK_SIZE)
+    o1 = abs(ox) + abs(oy) + abs(oz)
+    dlen = abs(dx) + abs(dy) + abs(dz)
+    sp = 0
+    node = 0
+    ta = t_min
+    tb = t_max
+    while True:
+        if node >= 0:
+            nx = node_plane[node, 0]
+            ny = node_plane[node, 1]
+            nz = node_plane[node, 2]
+            w = node_plane[node, 3]
+            front = node_link[node, 0]
+            back = node_link[node, 1]
+            count = node_link[node, 3]
+            denom = nx * dx + ny * dy + nz * dz
+            dist = nx * ox + ny * oy + nz * oz - w
+            scale = abs(w) + o1
+            da = dist + ta * denom
+            sa = SLAB_REL_TOL * (scale + abs(ta) * dlen)
+            db = dist + tb * denom
+            sb = SLAB_REL_TOL * (scale + abs(tb) * dlen)
+            # which child first, and the intervals (see _split_segment)
+            own = False
+            near = -1
+            far = -1
+            n_lo = ta
+            n_hi = tb
+            f_lo = 1.0
+            f_hi = 0.0
+            crossing = True
+            if tb < np.inf:
+                if da > sa and db > sb:
+                    near = front
+                    crossing = False
+                elif da < -sa and db < -sb:
+                    near = back
+                    crossing = False
+            elif da > sa and denom >= 0.0:
+                near = front
+                crossing = False
+            elif da < -sa and denom <= 0.0:
+                near = back
+                crossing = False
+            if crossing:
+                parallel = True
+                if denom != 0.0:
+                    t_plane = -dist / denom
+                    dt = SLAB_REL_TOL * (scale + abs(t_plane) * dlen) / abs(denom)
+                    lo = t_plane - dt
+                    hi = t_plane + dt
+                    if abs(lo) < np.inf and abs(hi) < np.inf:
+                        parallel = False
+                        # d grows with t when denom > 0: the back side comes first
+                        if denom < 0.0:
+                            near = front
+                            far = back
+                        else:
+                            near = back
+                            far = front
+                        n_hi = min(tb, hi)
+                        f_lo = max(ta, lo)
+                        f_hi = tb
+                        own = f_lo <= n_hi
+                if parallel:
+                    slack = SLAB_REL_TOL * scale
+                    if dist > slack:
+                        near = front
+                    elif dist < -slack:
+                        near = back
+                    else:
+                        near = front
+                        far = back
+                        f_lo = ta
+                        f_hi = tb
+                        own = True
+            if own and count > 0:
+                first = node_link[node, 2]
+                for j in range(first, first + count):
+                    t = ray_triangle_packed(ox, oy, oz, dx, dy, dz, tri_data, node_tris[j])
+                    if t > t_min and t < t_max:
+                        return True
+            if far >= 0 and f_lo <= f_hi:
+                if sp >= STACK_SIZE:
+                    for j in range(node_tris.shape[0]):
+                        t = ray_triangle_packed(ox, oy, oz, dx, dy, dz, tri_data, node_tris[j])
+                        if t > t_min and t < t_max:
+                            return True
+                    return False
+                stack_node[sp] = far
+                stack_lo[sp] = f_lo
+                stack_hi[sp] = f_hi
+                sp += 1
+            if near >= 0 and n_lo <= n_hi:
+                node = near
+                ta = n_lo
+                tb = n_hi
+                continue
+        if sp == 0:
+            return False
+        sp -= 1
+        node = stack_node[sp]
+        ta = stack_lo[sp]
+        tb = stack_hi[sp]
+
+
+@pjit
+def bsp_occluded_segments_packed(origins, targets, eps_len, node_plane, node_link, node_tris, tri_data):
+    """:func:`bsp_occluded_segments` on the packed layout."""
+    n = origins.shape[0]
+    out = np.zeros(n, np.bool_)
+    for r in prange(n):
+        ox = origins[r, 0]
+        oy = origins[r, 1]
+        oz = origins[r, 2]
+        dx = targets[r, 0] - ox
+        dy = targets[r, 1] - oy
+        dz = targets[r, 2] - oz
+        m = eps_len / np.sqrt(dx * dx + dy * dy + dz * dz)
+        out[r] = bsp_occluded_packed(ox, oy, oz, dx, dy, dz, m, 1.0 - m, node_plane, node_link, node_tris, tri_data)
+    return out

@@ -34,6 +34,7 @@ import math
 import numpy as np
 
 from ._jit import njit, pjit, prange
+from .bsp import ray_triangle_packed
 
 #: row bands per hemicube face (parallel work items: 5 x HC_TASKS)
 HC_TASKS = 8
@@ -43,9 +44,34 @@ HC_VISIBLE = 1
 HC_INVISIBLE = 0
 HC_AMBIGUOUS = -1
 
-#: an occluder seen in a pixel must lie this much nearer than the vertex
-#: (relative to the vertex's distance) to count as one
-OCCLUDER_MARGIN = 1e-3
+#: the pre-test's candidate list of a pixel is complete for a vertex when its
+#: next entry lies this much beyond the vertex (relative to its depth): more
+#: than the rounding of the depths compared
+OCCLUDER_MARGIN = 1e-6
+
+#: triangles in a pixel's conservative-coverage list (render_item_buffers)
+PRETEST_CANDIDATES = 4
+
+#: a candidate's hit proves "invisible" only if the ray meets its plane at an
+#: angle whose sine is at least this: the BSP walk finds every such hit
+#: (tests/test_bsp.py checks down to 1e-6); grazing hits are left to the ray
+PRETEST_MIN_SIN = 1e-4
+
+
+@njit
+def _blocks(cx, cy, cz, dx, dy, dz, t_lo, t_hi, tri_data, k):
+    """Does triangle ``k`` block the segment, by the ray's own test, at a
+    non-grazing angle (see PRETEST_MIN_SIN)?"""
+    t = ray_triangle_packed(cx, cy, cz, dx, dy, dz, tri_data, k)
+    if not (t > t_lo and t < t_hi):
+        return False
+    ax, ay, az = tri_data[k, 3], tri_data[k, 4], tri_data[k, 5]
+    bx, by, bz = tri_data[k, 6], tri_data[k, 7], tri_data[k, 8]
+    nx = ay * bz - az * by
+    ny = az * bx - ax * bz
+    nz = ax * by - ay * bx
+    dn = nx * dx + ny * dy + nz * dz
+    return dn * dn >= PRETEST_MIN_SIN * PRETEST_MIN_SIN * (nx * nx + ny * ny + nz * nz) * (dx * dx + dy * dy + dz * dz)
 
 #: a triangle whose plane passes within this distance (relative to its size)
 #: of the hemicube centre is seen edge-on and not rendered
@@ -106,7 +132,7 @@ def face_axes(frame, face):
 
 @njit
 def _render_band(cx, cy, cz, ax, row0, row1, col_res, t_v0, t_e1, t_e2, t_face, near, ids, depth,
-                 cons_z, cons_f, face):
+                 cons_z, cons_f, face, tri, want_tri):
     """Rasterise every triangle into rows [row0, row1) of one face: the item
     buffer at pixel centres, and the conservative coverage (see
     :func:`render_hemicube`)."""
@@ -189,7 +215,9 @@ def _render_band(cx, cy, cz, ax, row0, row1, col_res, t_v0, t_e1, t_e2, t_face, 
             xmax = max(xmax, sx[k])
             ymin = min(ymin, sy[k])
             ymax = max(ymax, sy[k])
-        if xmax < -1.0 or xmin > 1.0 or ymax < y_lo or ymin > y_hi:
+        # (a pixel's slack: the conservative coverage below must see
+        # triangles that only touch the band or the face's border)
+        if xmax < -1.0 - h or xmin > 1.0 + h or ymax < y_lo - h or ymin > y_hi + h:
             continue
         area = 0.0
         for k in range(n_out):
@@ -224,14 +252,18 @@ def _render_band(cx, cy, cz, ax, row0, row1, col_res, t_v0, t_e1, t_e2, t_face, 
                 if z >= near and z < depth[face, i, j]:
                     depth[face, i, j] = z
                     ids[face, i, j] = fid
+                    if want_tri:
+                        tri[face, i, j] = t
         # conservative coverage: every pixel whose square meets the polygon
         zmin = np.inf
         for k in range(n_out):
             zmin = min(zmin, pz[k])
-        j0 = max(0, int(math.floor((xmin + 1.0) / h)))
-        j1 = min(R - 1, int(math.floor((xmax + 1.0) / h)))
-        i0 = max(row0, int(math.floor((ymin + 1.0) / h)))
-        i1 = min(row1 - 1, int(math.floor((ymax + 1.0) / h)))
+        # one pixel more on every side: a direction on a pixel's (or the
+        # face's) border may be assigned to either side by rounding
+        j0 = max(0, int(math.floor((xmin + 1.0) / h)) - 1)
+        j1 = min(R - 1, int(math.floor((xmax + 1.0) / h)) + 1)
+        i0 = max(row0, int(math.floor((ymin + 1.0) / h)) - 1)
+        i1 = min(row1 - 1, int(math.floor((ymax + 1.0) / h)) + 1)
         half = 0.5 * h
         for i in range(i0, i1 + 1):
             yc = -1.0 + (i + 0.5) * h
@@ -244,7 +276,7 @@ def _render_band(cx, cy, cz, ax, row0, row1, col_res, t_v0, t_e1, t_e2, t_face, 
                     b = sy[k2] - sy[k]
                     e = (a * (yc - sy[k]) - b * (xc - sx[k])) * sgn
                     # the largest value of the edge function over the square
-                    if e + half * (abs(a) + abs(b)) * (1.0 + 1e-9) < 0.0:
+                    if e + half * (abs(a) + abs(b)) * (1.0 + 1e-6) < 0.0:
                         meets = False
                         break
                 if not meets:
@@ -266,22 +298,73 @@ def _render_band(cx, cy, cz, ax, row0, row1, col_res, t_v0, t_e1, t_e2, t_face, 
                     zc = min(zc, zq)
                 if ok:
                     lb = max(lb, zc * (1.0 - 1e-9))
-                # keep the two nearest distinct faces
-                f1 = cons_f[face, i, j, 0]
-                if fid == f1:
-                    if lb < cons_z[face, i, j, 0]:
-                        cons_z[face, i, j, 0] = lb
-                elif lb < cons_z[face, i, j, 0]:
-                    cons_z[face, i, j, 1] = cons_z[face, i, j, 0]
-                    cons_f[face, i, j, 1] = f1
-                    cons_z[face, i, j, 0] = lb
-                    cons_f[face, i, j, 0] = fid
-                elif fid == cons_f[face, i, j, 1]:
-                    if lb < cons_z[face, i, j, 1]:
-                        cons_z[face, i, j, 1] = lb
-                elif lb < cons_z[face, i, j, 1]:
-                    cons_z[face, i, j, 1] = lb
-                    cons_f[face, i, j, 1] = fid
+                # keep the nearest entries, sorted by lb: distinct faces
+                # (render_hemicubes) or triangles (render_item_buffers)
+                key = t if want_tri else fid
+                K = cons_z.shape[3]
+                if not want_tri:
+                    pos = -1
+                    for q in range(K):
+                        if cons_f[face, i, j, q] == key:
+                            pos = q
+                            break
+                    if pos >= 0:
+                        if not (lb < cons_z[face, i, j, pos]):
+                            continue
+                        for q in range(pos, K - 1):
+                            cons_z[face, i, j, q] = cons_z[face, i, j, q + 1]
+                            cons_f[face, i, j, q] = cons_f[face, i, j, q + 1]
+                        cons_z[face, i, j, K - 1] = np.inf
+                        cons_f[face, i, j, K - 1] = -1
+                if lb < cons_z[face, i, j, K - 1]:
+                    q = K - 1
+                    while q > 0 and lb < cons_z[face, i, j, q - 1]:
+                        cons_z[face, i, j, q] = cons_z[face, i, j, q - 1]
+                        cons_f[face, i, j, q] = cons_f[face, i, j, q - 1]
+                        q -= 1
+                    cons_z[face, i, j, q] = lb
+                    cons_f[face, i, j, q] = key
+
+
+@njit
+def _render_task(task, centres, normals, R, near, t_v0, t_e1, t_e2, t_face, ids, depth, cons_z, cons_f, tri, want_tri):
+    """One work item of :func:`render_hemicubes`: a row band of one face."""
+    band = (R + HC_TASKS - 1) // HC_TASKS
+    half = R // 2
+    band_s = (R - half + HC_TASKS - 1) // HC_TASKS
+    k = task // (5 * HC_TASKS)
+    face = (task // HC_TASKS) % 5
+    b = task % HC_TASKS
+    # each task clears the rows it renders (and, on a side face, the
+    # matching rows of the lower half, which stay empty): no two tasks
+    # write the same pixel
+    row0 = b * band
+    row1 = min(R, row0 + band)
+    l0 = 0
+    l1 = 0
+    if face > 0:
+        row0 = half + b * band_s
+        row1 = min(R, row0 + band_s)
+        l0 = b * band_s
+        l1 = min(half, l0 + band_s)
+    for rng_ in range(2):
+        c0 = row0 if rng_ == 0 else l0
+        c1 = row1 if rng_ == 0 else l1
+        for i in range(c0, c1):
+            for j in range(R):
+                ids[k, face, i, j] = -1
+                if want_tri:
+                    tri[k, face, i, j] = -1
+                depth[k, face, i, j] = np.inf
+                for q in range(cons_z.shape[4]):
+                    cons_z[k, face, i, j, q] = np.inf
+                    cons_f[k, face, i, j, q] = -1
+    if row0 >= row1:
+        return
+    frame = hemicube_frame(normals[k, 0], normals[k, 1], normals[k, 2])
+    ax = face_axes(frame, face)
+    _render_band(centres[k, 0], centres[k, 1], centres[k, 2], ax, row0, row1, R, t_v0, t_e1, t_e2, t_face,
+                 near, ids[k], depth[k], cons_z[k], cons_f[k], face, tri[k], want_tri)
 
 
 @pjit
@@ -298,53 +381,35 @@ def render_hemicubes(centres, normals, resolution, near, t_v0, t_e1, t_e2, t_fac
     ``-1`` if none).  ``t_v0, t_e1, t_e2`` are the triangles (corner and
     edges, as in the BSP arrays), ``t_face`` their face ids.  ``R`` even.
     """
-    R = resolution
-    K = centres.shape[0]
-    band = (R + HC_TASKS - 1) // HC_TASKS
-    half = R // 2
-    band_s = (R - half + HC_TASKS - 1) // HC_TASKS
-    for task in prange(K * 5 * HC_TASKS):
-        k = task // (5 * HC_TASKS)
-        face = (task // HC_TASKS) % 5
-        b = task % HC_TASKS
-        # each task clears the rows it renders (and, on a side face, the
-        # matching rows of the lower half, which stay empty): no two tasks
-        # write the same pixel
-        row0 = b * band
-        row1 = min(R, row0 + band)
-        l0 = 0
-        l1 = 0
-        if face > 0:
-            row0 = half + b * band_s
-            row1 = min(R, row0 + band_s)
-            l0 = b * band_s
-            l1 = min(half, l0 + band_s)
-        for rng_ in range(2):
-            c0 = row0 if rng_ == 0 else l0
-            c1 = row1 if rng_ == 0 else l1
-            for i in range(c0, c1):
-                for j in range(R):
-                    ids[k, face, i, j] = -1
-                    depth[k, face, i, j] = np.inf
-                    for q in range(2):
-                        cons_z[k, face, i, j, q] = np.inf
-                        cons_f[k, face, i, j, q] = -1
-        if row0 >= row1:
-            continue
-        frame = hemicube_frame(normals[k, 0], normals[k, 1], normals[k, 2])
-        ax = face_axes(frame, face)
-        _render_band(centres[k, 0], centres[k, 1], centres[k, 2], ax, row0, row1, R, t_v0, t_e1, t_e2, t_face,
-                     near, ids[k], depth[k], cons_z[k], cons_f[k], face)
+    for task in prange(centres.shape[0] * 5 * HC_TASKS):
+        _render_task(task, centres, normals, resolution, near, t_v0, t_e1, t_e2, t_face, ids, depth, cons_z, cons_f,
+                     ids, False)
+
+
+@pjit
+def render_item_buffers(centres, normals, resolution, near, t_v0, t_e1, t_e2, t_face, ids, tri, depth, cons_z,
+                        cons_f):
+    """:func:`render_hemicubes` for the pre-test: also writes ``tri (K, 5, R, R)
+    int32``, the index (row of ``t_v0``) of the nearest triangle at each pixel
+    centre (``-1`` for none), and the conservative coverage ``cons_z, cons_f
+    (K, 5, R, R, C)`` lists *triangles* (indices, not faces): the ``C``
+    triangles with the smallest lower bound of depth among those whose
+    projection meets the pixel's square, nearest first.  These are the
+    candidate occluders of :func:`classify_vertex`."""
+    for task in prange(centres.shape[0] * 5 * HC_TASKS):
+        _render_task(task, centres, normals, resolution, near, t_v0, t_e1, t_e2, t_face, ids, depth, cons_z, cons_f,
+                     tri, True)
 
 
 @njit
-def project_direction(frame, dx, dy, dz, resolution):
+def project_direction(frames, h, dx, dy, dz, resolution):
     """Hemicube face and pixel ``(face, i, j, x, y, z)`` of direction ``d`` (any
-    length, ``d . n > 0``); ``x, y`` are the face coordinates in [-1, 1], ``z``
-    the camera depth of the point ``c + d`` (as in the z-buffer)."""
-    au = frame[0, 0] * dx + frame[0, 1] * dy + frame[0, 2] * dz
-    av = frame[1, 0] * dx + frame[1, 1] * dy + frame[1, 2] * dz
-    an = frame[2, 0] * dx + frame[2, 1] * dy + frame[2, 2] * dz
+    length, ``d . n > 0``) in hemicube ``h`` (``frames (K, 3, 3)``, each a
+    :func:`hemicube_frame`); ``x, y`` are the face coordinates in [-1, 1],
+    ``z`` the camera depth of the point ``c + d`` (as in the z-buffer)."""
+    au = frames[h, 0, 0] * dx + frames[h, 0, 1] * dy + frames[h, 0, 2] * dz
+    av = frames[h, 1, 0] * dx + frames[h, 1, 1] * dy + frames[h, 1, 2] * dz
+    an = frames[h, 2, 0] * dx + frames[h, 2, 1] * dy + frames[h, 2, 2] * dz
     bu = abs(au)
     bv = abs(av)
     if an >= bu and an >= bv:
@@ -372,85 +437,100 @@ def project_direction(frame, dx, dy, dz, resolution):
     return face, i, j, x, y, z
 
 
-@njit
-def classify_vertex(ids, depth, cons_z, cons_f, frame, dx, dy, dz, resolution, vf_start, vf_stop, vf_faces,
-                    pf_start, pf_stop, pf_faces, v, vis_radius, inv_radius):
-    """§4.1 pre-test of vertex ``v`` seen along ``d`` from the hemicube centre.
+# inlined (numba IR) into the receive loops: 1.45 times faster look-ups than a call
+@njit(inline="always")
+def classify_vertex(h, ids, tri, cons_z, cons_f, frames, cx, cy, cz, dx, dy, dz, t_lo, t_hi, resolution,
+                    vf_start, vf_stop, vf_faces, v, vis_radius, inv_radius, tri_data):
+    """§4.1 pre-test of vertex ``v`` at ``c + d`` seen from hemicube ``h``
+    (centre ``c``, ``frames[h]`` its :func:`hemicube_frame`), for the segment
+    ``c + t d``, ``t_lo < t < t_hi`` that the ray would test.
 
-    The vertex's own polygons are ``vf_faces[vf_start[v]:vf_stop[v]]`` (the
-    faces of its elements, on which its sample point lies); its point's
-    polygons ``pf_faces[pf_start[v]:pf_stop[v]]`` are every face touching the
-    point (also across creases and meshes).  ``HC_VISIBLE`` if every pixel
-    within ``vis_radius`` (Chebyshev) of the vertex's pixel holds an own
-    polygon (resolution-dependent: an occluder may slip between pixel
-    centres); with ``vis_radius < 0`` (the default rule) instead when the
-    conservative coverage of the vertex's pixel shows no face but its own
-    reaching nearer than the vertex: exact, since an occluder of the segment
-    meets the pixel's square nearer than the vertex; ``HC_INVISIBLE`` if every pixel
-    within ``inv_radius`` holds one and the same other polygon, nearer than
-    the vertex by ``OCCLUDER_MARGIN`` of its distance; else ``HC_AMBIGUOUS``
-    (a ray decides).  The "invisible" answer is exact for convex planar
-    faces: a convex polygon covering the pixel centres around the vertex's
-    pixel covers their hull, which holds the vertex's direction, and its depth
-    there (``1/z`` is affine on a plane) is at most the largest of theirs.  A neighbourhood reaching past the face's rendered window is
-    ambiguous.  The thesis' rule is ``vis_radius = 0, inv_radius = 1``
-    without the depth condition.
+    ``ids, tri, cons_z, cons_f`` are the buffers of :func:`render_item_buffers`
+    with the leading hemicube axis (indexed here, never sliced: a view per
+    look-up costs an atomic reference count shared by all threads).  The
+    vertex's own polygons are ``vf_faces[vf_start[v]:vf_stop[v]]`` (the faces
+    of its elements).
+
+    Every answer is one the ray would give: the tests use the ray's own
+    Möller–Trumbore test (:func:`radiosity_usd.kernels.bsp.ray_triangle_packed`
+    on ``tri_data``, the BSP's packed triangles) on the ray's segment:
+
+    * with ``vis_radius < 0`` (the default rule), the candidates of the
+      vertex's pixel, the triangles whose projection meets its square nearest
+      first, are tested in order: one that blocks the segment gives
+      ``HC_INVISIBLE`` (a real hit, so the ray finds one too; hit at a
+      grazing angle, below ``PRETEST_MIN_SIN``, ``HC_AMBIGUOUS``); reaching an
+      entry beyond the vertex (by ``OCCLUDER_MARGIN`` of its depth), or
+      the end of a list that is not full, gives ``HC_VISIBLE``: a triangle
+      blocking the segment meets the pixel's square nearer than the vertex,
+      so it would have been listed before that entry.  A full list of
+      misses falls through to the next rule.
+    * with ``vis_radius = r >= 0``, the thesis' item-buffer rule: an own
+      polygon in every pixel within Chebyshev radius ``r`` gives
+      ``HC_VISIBLE`` (resolution-dependent: an occluder may slip between
+      pixel centres; a test shows it).
+    * then the nearest triangles at the pixel centres within ``inv_radius``
+      of the vertex's pixel (the thesis' 8 neighbours) are tested; a hit
+      gives ``HC_INVISIBLE``.  (The thesis calls the vertex invisible when
+      no pixel around it holds its polygon; that guess is replaced by this
+      check.)
+    * ``HC_AMBIGUOUS`` otherwise: a ray decides.
     """
-    face, i, j, x, y, zv = project_direction(frame, dx, dy, dz, resolution)
-    g0 = pf_start[v]
-    g1 = pf_stop[v]
+    face, i, j, x, y, zv = project_direction(frames, h, dx, dy, dz, resolution)
     R = resolution
     f0 = vf_start[v]
     f1 = vf_stop[v]
-    margin = OCCLUDER_MARGIN * math.sqrt(dx * dx + dy * dy + dz * dz)
-    blocker = -1
     if vis_radius < 0:
-        # exact: no face but the vertex's own may reach nearer than the vertex
-        z1 = cons_z[face, i, j, 0]
-        if z1 >= zv + margin:
-            return HC_VISIBLE
-        f_1 = cons_f[face, i, j, 0]
-        own1 = False
-        for q in range(f0, f1):
-            if vf_faces[q] == f_1:
-                own1 = True
-        if own1:
-            z2 = cons_z[face, i, j, 1]
-            if z2 >= zv + margin:
+        # exact: every triangle that could block the segment meets the pixel's
+        # square nearer than the vertex; test those the list holds
+        z_beyond = zv * (1.0 + OCCLUDER_MARGIN)
+        for q in range(cons_z.shape[4]):
+            if cons_z[h, face, i, j, q] >= z_beyond:
+                return HC_VISIBLE  # the rest lie beyond the vertex (or none)
+            k = cons_f[h, face, i, j, q]
+            t = ray_triangle_packed(cx, cy, cz, dx, dy, dz, tri_data, k)
+            if t > t_lo and t < t_hi:
+                # a real hit: invisible, unless too grazing to be sure the ray sees it
+                if _blocks(cx, cy, cz, dx, dy, dz, t_lo, t_hi, tri_data, k):
+                    return HC_INVISIBLE
+                return HC_AMBIGUOUS
+    else:
+        r = vis_radius
+        i_lo = R // 2 if face > 0 else 0
+        if i - r >= i_lo and i + r <= R - 1 and j - r >= 0 and j + r <= R - 1:
+            all_vis = True
+            for di in range(-r, r + 1):
+                for dj in range(-r, r + 1):
+                    pid = ids[h, face, i + di, j + dj]
+                    own = False
+                    for q in range(f0, f1):
+                        if vf_faces[q] == pid:
+                            own = True
+                            break
+                    if not own:
+                        all_vis = False
+            if all_vis:
                 return HC_VISIBLE
-    r = max(vis_radius, inv_radius)
+    # candidate occluders: the nearest triangles around the vertex's pixel,
+    # the pixel itself first; each distinct one tested once
+    r = inv_radius
     i_lo = R // 2 if face > 0 else 0
-    if i - r < i_lo or i + r > R - 1 or j - r < 0 or j + r > R - 1:
-        return HC_AMBIGUOUS
-    all_vis = vis_radius >= 0
-    any_inv = False
-    for di in range(-r, r + 1):
-        for dj in range(-r, r + 1):
-            pid = ids[face, i + di, j + dj]
-            own = False
-            for q in range(f0, f1):
-                if vf_faces[q] == pid:
-                    own = True
-                    break
-            near_own = own
-            if not near_own:
-                for q in range(g0, g1):
-                    if pf_faces[q] == pid:
-                        near_own = True
-                        break
-            ci = abs(di)
-            cj = abs(dj)
-            cheb = ci if ci > cj else cj
-            if all_vis and cheb <= vis_radius and not own:
-                all_vis = False
-            if cheb <= inv_radius and not any_inv:
-                # one other face, nearer than the vertex, at every pixel
-                if blocker < 0:
-                    blocker = pid
-                if near_own or pid < 0 or pid != blocker or not (depth[face, i + di, j + dj] < zv - margin):
-                    any_inv = True
-    if all_vis:
-        return HC_VISIBLE
-    if not any_inv:
-        return HC_INVISIBLE
+    last = -1
+    for ring in range(r + 1):
+        for di in range(-ring, ring + 1):
+            ii = i + di
+            if ii < i_lo or ii > R - 1:
+                continue
+            for dj in range(-ring, ring + 1):
+                if abs(di) != ring and abs(dj) != ring:
+                    continue
+                jj = j + dj
+                if jj < 0 or jj > R - 1:
+                    continue
+                k = tri[h, face, ii, jj]
+                if k < 0 or k == last:
+                    continue
+                last = k
+                if _blocks(cx, cy, cz, dx, dy, dz, t_lo, t_hi, tri_data, k):
+                    return HC_INVISIBLE
     return HC_AMBIGUOUS

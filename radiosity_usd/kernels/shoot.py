@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from ._jit import njit, pjit, prange
-from .bsp import bsp_occluded
+from .bsp import bsp_occluded_packed
 from .formfactor import MAX_POLY, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
 
@@ -28,6 +28,9 @@ MAX_ASPECT = 2.5
 
 #: depth of the per-vertex subsource stack; deeper descents stop refining
 STACK = 256
+
+#: vertices per work item of shoot_hemicubes (one hemicube at a time over a block)
+VERTEX_BLOCK = 64
 
 
 @njit
@@ -86,84 +89,19 @@ def select_subsources(roots, node_area, node_edge, node_unshot_, node_child_star
     return k
 
 
-@njit
-def _receive(v, root, a0, a1, a2, px, py, pz, nx, ny, nz,
-             node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children, node_unshot_,
-             near2, eps_len, b_plane, b_front, b_back, b_first, b_count, b_tris, t_v0, t_e1, t_e2,
-             work, stack, use_hc, hc_ids, hc_depth, hc_cz, hc_cf, hc_frame, hc_res, vf_start, vf_stop, vf_faces, pf_start, pf_stop, pf_faces, vis_radius, inv_radius):
-    """Add to ``(a0, a1, a2)`` what vertex ``v`` (at ``p``, normal ``n``) receives
-    from subsource ``root`` and return ``(a0, a1, a2, rays, pretest)``.
-
-    Visibility is a BSP ray from each node's centroid; with ``use_hc`` the root
-    node (the hemicube's centre) first asks the item buffer ``hc_ids``
-    (:func:`radiosity_usd.kernels.hemicube.classify_vertex`) and casts a ray
-    only if that is ambiguous.  ``pretest``: ``-2`` no pre-test made (vertex
-    behind the subsource, below its tangent plane, descended, or
-    ``use_hc`` false), else the pre-test's answer.
-    """
-    nr = 0
-    cls = -2
-    sp = 0
-    stack[sp] = root
-    sp += 1
-    while sp > 0:
-        sp -= 1
-        n = stack[sp]
-        cx, cy, cz = node_cen[n, 0], node_cen[n, 1], node_cen[n, 2]
-        dx, dy, dz = px - cx, py - cy, pz - cz
-        # the vertex must be in front of the subsource's emitting side
-        if node_nrm[n, 0] * dx + node_nrm[n, 1] * dy + node_nrm[n, 2] * dz <= eps_len:
-            continue
-        # and the subsource must reach above the vertex's tangent plane
-        front = False
-        for k in range(3):
-            if (nx * (node_pts[n, k, 0] - px) + ny * (node_pts[n, k, 1] - py)
-                    + nz * (node_pts[n, k, 2] - pz)) > 0.0:
-                front = True
-                break
-        if not front:
-            continue
-        d2 = dx * dx + dy * dy + dz * dz
-        c = node_child_count[n]
-        if c > 0 and d2 < near2 * node_area[n] and sp + c <= stack.shape[0]:
-            for j in range(c):
-                stack[sp] = node_children[node_child_start[n] + j]
-                sp += 1
-            continue
-        visible = -1
-        if use_hc and n == root:
-            # thesis §4.1: the item buffer decides unless the vertex is marginal
-            visible = classify_vertex(hc_ids, hc_depth, hc_cz, hc_cf, hc_frame, dx, dy, dz, hc_res,
-                                      vf_start, vf_stop, vf_faces, pf_start, pf_stop, pf_faces, v, vis_radius, inv_radius)
-            cls = visible
-        if visible == HC_AMBIGUOUS:
-            dist = math.sqrt(d2)
-            m = eps_len / dist
-            nr += 1
-            if bsp_occluded(cx, cy, cz, dx, dy, dz, m, 1.0 - m,
-                            b_plane, b_front, b_back, b_first, b_count, b_tris, t_v0, t_e1, t_e2):
-                continue
-        elif visible == HC_INVISIBLE:
-            continue
-        f = point_polygon_form_factor(node_pts[n], 3, px, py, pz, nx, ny, nz, work)
-        a0 += f * node_unshot_[n, 0]
-        a1 += f * node_unshot_[n, 1]
-        a2 += f * node_unshot_[n, 2]
-    return a0, a1, a2, nr, cls
-
-
 @pjit
 def shoot(vpos, vnrm, vrho, vrecv,
           node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children, node_unshot_,
           subs, n_subs, near2, eps_len,
-          b_plane, b_front, b_back, b_first, b_count, b_tris, t_v0, t_e1, t_e2,
+          b_plane, b_link, b_tris, b_data,
           d_rad, rays):
     """Radiosity received by every vertex from the subsources ``subs[:n_subs]``.
 
     Writes ``d_rad[v]`` (W m^-2, reflectance applied) and ``rays[v]`` (visibility
     rays cast) for every vertex; non-receivers get zero.  Every visibility test
-    is a ray (``Settings.visibility = "rays"``); :func:`_receive` is the same
-    walk for one subsource, with the hemicube pre-test.
+    is a ray (``Settings.visibility = "rays"``); :func:`shoot_hemicubes` is the
+    same walk with the hemicube pre-test.  The BSP is in the packed layout
+    (``BSPTree.packed()``).
     """
     V = vpos.shape[0]
     for v in prange(V):
@@ -174,6 +112,7 @@ def shoot(vpos, vnrm, vrho, vrecv,
         if not vrecv[v]:
             continue
         work = np.empty((MAX_POLY, 3))
+        poly = np.empty((3, 3))
         stack = np.empty(STACK, np.int32)
         px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
         nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
@@ -212,10 +151,16 @@ def shoot(vpos, vnrm, vrho, vrecv,
                 dist = math.sqrt(d2)
                 m = eps_len / dist
                 nr += 1
-                if bsp_occluded(cx, cy, cz, dx, dy, dz, m, 1.0 - m,
-                                b_plane, b_front, b_back, b_first, b_count, b_tris, t_v0, t_e1, t_e2):
+                if bsp_occluded_packed(cx, cy, cz, dx, dy, dz, m, 1.0 - m,
+                                b_plane, b_link, b_tris, b_data):
                     continue
-                f = point_polygon_form_factor(node_pts[n], 3, px, py, pz, nx, ny, nz, work)
+                # a copy, not a view: a view per pair costs an atomic
+                # reference count that all threads share
+                for q in range(3):
+                    poly[q, 0] = node_pts[n, q, 0]
+                    poly[q, 1] = node_pts[n, q, 1]
+                    poly[q, 2] = node_pts[n, q, 2]
+                f = point_polygon_form_factor(poly, 3, px, py, pz, nx, ny, nz, work)
                 a0 += f * node_unshot_[n, 0]
                 a1 += f * node_unshot_[n, 1]
                 a2 += f * node_unshot_[n, 2]
@@ -229,12 +174,12 @@ def shoot(vpos, vnrm, vrho, vrecv,
 def shoot_hemicubes(vpos, vnrm, vrecv,
                     node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children,
                     node_unshot_, subs, s0, s1, near2, eps_len,
-                    b_plane, b_front, b_back, b_first, b_count, b_tris, t_v0, t_e1, t_e2,
-                    hc_ids, hc_depth, hc_cz, hc_cf, hc_frames, hc_res, vf_start, vf_stop, vf_faces,
-                    pf_start, pf_stop, pf_faces, vis_radius, inv_radius,
-                    acc, rays, pretest_counts):
+                    b_plane, b_link, b_tris, b_data,
+                    hc_ids, hc_tri, hc_cz, hc_cf, hc_frames, hc_res, vf_start, vf_stop, vf_faces,
+                    vis_radius, inv_radius, acc, rays, pretest_counts):
     """What every vertex receives from the subsources ``subs[s0:s1]``, whose
-    hemicubes are ``hc_*[si - s0]`` (``Settings.visibility = "hemicube+rays"``).
+    hemicubes are ``hc_*[si - s0]`` (``Settings.visibility = "hemicube+rays"``;
+    buffers of :func:`radiosity_usd.kernels.hemicube.render_item_buffers`).
 
     Adds to ``acc[v]`` (W m^-2 before reflectance), ``rays[v]`` and
     ``pretest_counts[v]`` (pre-test answers: ambiguous, invisible, visible).
@@ -243,31 +188,91 @@ def shoot_hemicubes(vpos, vnrm, vrecv,
     visibility gives bit-identical results.
     """
     V = vpos.shape[0]
-    for v in prange(V):
-        if not vrecv[v]:
-            continue
+    n_blocks = (V + VERTEX_BLOCK - 1) // VERTEX_BLOCK
+    for blk in prange(n_blocks):
         work = np.empty((MAX_POLY, 3))
+        poly = np.empty((3, 3))
         stack = np.empty(STACK, np.int32)
-        a0 = acc[v, 0]
-        a1 = acc[v, 1]
-        a2 = acc[v, 2]
-        nr = 0
+        v_lo = blk * VERTEX_BLOCK
+        v_hi = min(V, v_lo + VERTEX_BLOCK)
+        # hemicube by hemicube over a block of vertices: the look-ups of one
+        # hemicube stay in cache; each vertex still sums its subsources in
+        # order, so the additions are those of shoot()
         for si in range(s0, s1):
             h = si - s0
-            a0, a1, a2, k, cls = _receive(
-                v, subs[si], a0, a1, a2, vpos[v, 0], vpos[v, 1], vpos[v, 2],
-                vnrm[v, 0], vnrm[v, 1], vnrm[v, 2],
-                node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children,
-                node_unshot_, near2, eps_len, b_plane, b_front, b_back, b_first, b_count, b_tris, t_v0, t_e1, t_e2,
-                work, stack, True, hc_ids[h], hc_depth[h], hc_cz[h], hc_cf[h], hc_frames[h], hc_res,
-                vf_start, vf_stop, vf_faces, pf_start, pf_stop, pf_faces, vis_radius, inv_radius)
-            nr += k
-            if cls >= -1:
-                pretest_counts[v, cls + 1] += 1
-        acc[v, 0] = a0
-        acc[v, 1] = a1
-        acc[v, 2] = a2
-        rays[v] += nr
+            root = subs[si]
+            for v in range(v_lo, v_hi):
+                if not vrecv[v]:
+                    continue
+                px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
+                nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
+                a0 = acc[v, 0]
+                a1 = acc[v, 1]
+                a2 = acc[v, 2]
+                nr = 0
+                c0 = 0
+                c1 = 0
+                c2 = 0
+                sp = 0
+                stack[sp] = root
+                sp += 1
+                while sp > 0:
+                    sp -= 1
+                    n = stack[sp]
+                    cx, cy, cz = node_cen[n, 0], node_cen[n, 1], node_cen[n, 2]
+                    dx, dy, dz = px - cx, py - cy, pz - cz
+                    if node_nrm[n, 0] * dx + node_nrm[n, 1] * dy + node_nrm[n, 2] * dz <= eps_len:
+                        continue
+                    front = False
+                    for k in range(3):
+                        if (nx * (node_pts[n, k, 0] - px) + ny * (node_pts[n, k, 1] - py)
+                                + nz * (node_pts[n, k, 2] - pz)) > 0.0:
+                            front = True
+                            break
+                    if not front:
+                        continue
+                    d2 = dx * dx + dy * dy + dz * dz
+                    c = node_child_count[n]
+                    if c > 0 and d2 < near2 * node_area[n] and sp + c <= STACK:
+                        for j in range(c):
+                            stack[sp] = node_children[node_child_start[n] + j]
+                            sp += 1
+                        continue
+                    dist = math.sqrt(d2)
+                    m = eps_len / dist
+                    visible = HC_AMBIGUOUS
+                    if n == root:
+                        visible = classify_vertex(h, hc_ids, hc_tri, hc_cz, hc_cf, hc_frames, cx, cy, cz, dx, dy, dz,
+                                                  m, 1.0 - m, hc_res, vf_start, vf_stop, vf_faces, v, vis_radius,
+                                                  inv_radius, b_data)
+                        if visible == HC_AMBIGUOUS:
+                            c0 += 1
+                        elif visible == HC_INVISIBLE:
+                            c1 += 1
+                        else:
+                            c2 += 1
+                    if visible == HC_AMBIGUOUS:
+                        nr += 1
+                        if bsp_occluded_packed(cx, cy, cz, dx, dy, dz, m, 1.0 - m,
+                                               b_plane, b_link, b_tris, b_data):
+                            continue
+                    elif visible == HC_INVISIBLE:
+                        continue
+                    for q in range(3):
+                        poly[q, 0] = node_pts[n, q, 0]
+                        poly[q, 1] = node_pts[n, q, 1]
+                        poly[q, 2] = node_pts[n, q, 2]
+                    f = point_polygon_form_factor(poly, 3, px, py, pz, nx, ny, nz, work)
+                    a0 += f * node_unshot_[n, 0]
+                    a1 += f * node_unshot_[n, 1]
+                    a2 += f * node_unshot_[n, 2]
+                acc[v, 0] = a0
+                acc[v, 1] = a1
+                acc[v, 2] = a2
+                rays[v] += nr
+                pretest_counts[v, 0] += c0
+                pretest_counts[v, 1] += c1
+                pretest_counts[v, 2] += c2
 
 
 @njit
@@ -297,14 +302,15 @@ def gather_to_elements(elem_vertices, d_rad, elem_unshot):
 
 @pjit
 def pretest_and_rays(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node_child_count, root,
-                     near2, eps_len, b_plane, b_front, b_back, b_first, b_count, b_tris, t_v0, t_e1, t_e2,
-                     hc_ids, hc_depth, hc_cz, hc_cf, hc_frame, hc_res, vf_start, vf_stop, vf_faces, pf_start, pf_stop, pf_faces, vis_radius, inv_radius,
-                     pretest, ray_visible):
+                     near2, eps_len, b_plane, b_link, b_tris, b_data,
+                     hc_ids, hc_tri, hc_cz, hc_cf, hc_frames, hc_res, vf_start, vf_stop, vf_faces,
+                     vis_radius, inv_radius, pretest, ray_visible):
     """Diagnostics of the pre-test: for every vertex whose visibility the shot
     decides at subsource ``root`` itself (receiver, in front of it, the node
     above its tangent plane and not descended into), ``pretest[v]`` is the
-    pre-test's answer and ``ray_visible[v]`` the ray's (1 visible, 0 not);
-    other vertices get ``-2`` in both."""
+    pre-test's answer (hemicube 0 of the ``hc_*`` buffers, centred at
+    ``root``) and ``ray_visible[v]`` the ray's (1 visible, 0 not); other
+    vertices get ``-2`` in both."""
     for v in prange(vpos.shape[0]):
         pretest[v] = -2
         ray_visible[v] = -2
@@ -327,9 +333,10 @@ def pretest_and_rays(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area,
         d2 = dx * dx + dy * dy + dz * dz
         if node_child_count[n] > 0 and d2 < near2 * node_area[n]:
             continue
-        pretest[v] = classify_vertex(hc_ids, hc_depth, hc_cz, hc_cf, hc_frame, dx, dy, dz, hc_res, vf_start, vf_stop, vf_faces, pf_start, pf_stop, pf_faces, v,
-                                     vis_radius, inv_radius)
         m = eps_len / math.sqrt(d2)
-        occ = bsp_occluded(cx, cy, cz, dx, dy, dz, m, 1.0 - m,
-                           b_plane, b_front, b_back, b_first, b_count, b_tris, t_v0, t_e1, t_e2)
+        pretest[v] = classify_vertex(0, hc_ids, hc_tri, hc_cz, hc_cf, hc_frames, cx, cy, cz, dx, dy, dz, m, 1.0 - m,
+                                     hc_res, vf_start, vf_stop, vf_faces, v, vis_radius, inv_radius,
+                                     b_data)
+        occ = bsp_occluded_packed(cx, cy, cz, dx, dy, dz, m, 1.0 - m,
+                           b_plane, b_link, b_tris, b_data)
         ray_visible[v] = 0 if occ else 1
