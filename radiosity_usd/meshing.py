@@ -89,6 +89,7 @@ class ReceiverMesh:
     patch_leaf_start: np.ndarray
     patch_leaf_stop: np.ndarray
     patch_roots: list  # per patch, int32 array of root nodes
+    element_raw: np.ndarray | None = None  # (E,) int64 forest node of each element (see Forest)
 
     @property
     def n_vertices(self) -> int:
@@ -191,22 +192,45 @@ def face_normals(scene: Scene) -> np.ndarray:
     return np.where(ln[:, None] > 0, n / np.where(ln > 0, ln, 1.0)[:, None], 0.0)
 
 
-def _refine(points, local, tris, tri_face, h_face):
-    """Conforming longest-edge bisection.  Returns refined points and the node tree."""
-    pts = points.copy()
-    loc = local.copy()
-    parents = np.full((points.shape[0], 2), -1, np.int32)
-    node_tri = [tris.astype(np.int64)]
-    node_parent = [np.full(tris.shape[0], -1, np.int64)]
-    node_face = [tri_face.astype(np.int64)]
-    n_nodes = tris.shape[0]
-    cur = tris.astype(np.int64)
-    cur_node = np.arange(tris.shape[0], dtype=np.int64)
-    cur_face = tri_face.astype(np.int64)
-    rows = np.arange(0)
-    for _round in range(64):
-        if cur.shape[0] == 0:
-            break
+class Forest:
+    """The bisection forest under construction: refined points, every node ever
+    made (triangle, parent, face; raw ids in creation order) and the current
+    leaves.  :func:`_refine` drives it to a uniform maximum edge;
+    :meth:`refine_marked` splits chosen leaves once, conformingly (adaptive
+    subdivision, :mod:`radiosity_usd.subdivide`)."""
+
+    def __init__(self, points, local, tris, tri_face):
+        self.pts = points.copy()
+        self.loc = local.copy()
+        self.parents = np.full((points.shape[0], 2), -1, np.int32)
+        self._tri = [tris.astype(np.int64)]
+        self._parent = [np.full(tris.shape[0], -1, np.int64)]
+        self._face = [tri_face.astype(np.int64)]
+        self.n_nodes = tris.shape[0]
+        self.cur = tris.astype(np.int64)
+        self.cur_node = np.arange(tris.shape[0], dtype=np.int64)
+        self.cur_face = tri_face.astype(np.int64)
+
+    @property
+    def node_tri(self):
+        if len(self._tri) > 1:
+            self._tri = [np.concatenate(self._tri)]
+        return self._tri[0]
+
+    @property
+    def node_parent(self):
+        if len(self._parent) > 1:
+            self._parent = [np.concatenate(self._parent)]
+        return self._parent[0]
+
+    @property
+    def node_face(self):
+        if len(self._face) > 1:
+            self._face = [np.concatenate(self._face)]
+        return self._face[0]
+
+    def _edges(self):
+        cur, pts = self.cur, self.pts
         rows = np.arange(cur.shape[0])
         a, b, c = cur[:, 0], cur[:, 1], cur[:, 2]
         L = np.stack(
@@ -222,9 +246,27 @@ def _refine(points, local, tris, tri_face, h_face):
         # picks the same edges
         top = L.max(axis=1)
         lmax = np.argmax(L >= (top * (1.0 - LENGTH_TOL))[:, None], axis=1)
-        need = top > h_face[cur_face] * (1.0 + LENGTH_TOL)
-        if not need.any():
-            break
+        return rows, top, lmax
+
+    def longest_edge(self):
+        """(leaf rows,) longest-edge length and the (a, b) point ids of that edge."""
+        rows, top, lmax = self._edges()
+        a = self.cur[rows, lmax]
+        b = self.cur[rows, (lmax + 1) % 3]
+        return top, a, b
+
+    def refine_marked(self, need):
+        """Split every leaf row with ``need`` at its longest edge, with conforming closure.
+        Returns the number of new points."""
+        rows, top, lmax = self._edges()
+        if not np.any(need):
+            return 0
+        return self._round(rows, lmax, need)
+
+    def _round(self, rows, lmax, need):
+        cur = self.cur
+        pts = self.pts
+        a, b, c = cur[:, 0], cur[:, 1], cur[:, 2]
         ea = np.stack([a, b, c], axis=1)
         eb = np.stack([b, c, a], axis=1)
         keys = (np.minimum(ea, eb) << 32) | np.maximum(ea, eb)
@@ -242,9 +284,9 @@ def _refine(points, local, tris, tri_face, h_face):
         ma = (marked >> 32).astype(np.int64)
         mb = (marked & 0xFFFFFFFF).astype(np.int64)
         base = pts.shape[0]
-        pts = np.concatenate([pts, 0.5 * (pts[ma] + pts[mb])])
-        loc = np.concatenate([loc, 0.5 * (loc[ma] + loc[mb])])
-        parents = np.concatenate([parents, np.stack([ma, mb], axis=1).astype(np.int32)])
+        self.pts = np.concatenate([pts, 0.5 * (pts[ma] + pts[mb])])
+        self.loc = np.concatenate([self.loc, 0.5 * (self.loc[ma] + self.loc[mb])])
+        self.parents = np.concatenate([self.parents, np.stack([ma, mb], axis=1).astype(np.int32)])
         pos = np.searchsorted(marked, keys)
         posc = np.minimum(pos, marked.size - 1)
         found = marked[posc] == keys
@@ -260,9 +302,10 @@ def _refine(points, local, tris, tri_face, h_face):
         m = mid[s, r]
         m2 = mid[s, (r + 1) % 3]  # on (vb, vc), belongs to the second half
         m3 = mid[s, (r + 2) % 3]  # on (vc, va), belongs to the first half
-        parent_nodes = cur_node[s]
-        faces_s = cur_face[s]
+        parent_nodes = self.cur_node[s]
+        faces_s = self.cur_face[s]
         ns = s.size
+        n_nodes = self.n_nodes
         # first bisection: halves T1 = (va, m, vc), T2 = (m, vb, vc), both new nodes
         t1_id = n_nodes + np.arange(ns)
         t2_id = n_nodes + ns + np.arange(ns)
@@ -295,23 +338,37 @@ def _refine(points, local, tris, tri_face, h_face):
         leaves_node += [t1_id[~k1], t2_id[~k2]]
         leaves_face += [faces_s[~k1], faces_s[~k2]]
         # node arrays must follow id order: T1 block, T2 block, then (T1a, T1b), (T2a, T2b)
-        node_tri += new_tri
-        node_parent += new_parent
-        node_face += new_face
+        self._tri += new_tri
+        self._parent += new_parent
+        self._face += new_face
+        self.n_nodes = n_nodes
         keep_rows = ~split
-        cur = np.concatenate([cur[keep_rows]] + leaves_tri)
-        cur_node = np.concatenate([cur_node[keep_rows]] + leaves_node)
-        cur_face = np.concatenate([cur_face[keep_rows]] + leaves_face)
+        self.cur = np.concatenate([cur[keep_rows]] + leaves_tri)
+        self.cur_node = np.concatenate([self.cur_node[keep_rows]] + leaves_node)
+        self.cur_face = np.concatenate([self.cur_face[keep_rows]] + leaves_face)
+        return int(marked.size)
+
+
+def _refine_forest(points, local, tris, tri_face, h_face) -> Forest:
+    """Conforming longest-edge bisection until every edge is at most its face's ``h_face``."""
+    fo = Forest(points, local, tris, tri_face)
+    for _round in range(64):
+        if fo.cur.shape[0] == 0:
+            break
+        rows, top, lmax = fo._edges()
+        need = top > h_face[fo.cur_face] * (1.0 + LENGTH_TOL)
+        if not need.any():
+            break
+        fo._round(rows, lmax, need)
     else:  # pragma: no cover - 64 rounds halve edges 2^32 times
         raise RuntimeError("mesh refinement did not terminate")
-    return (
-        pts,
-        loc,
-        parents,
-        np.concatenate(node_tri),
-        np.concatenate(node_parent),
-        np.concatenate(node_face),
-    )
+    return fo
+
+
+def _refine(points, local, tris, tri_face, h_face):
+    """Conforming longest-edge bisection.  Returns refined points and the node tree."""
+    fo = _refine_forest(points, local, tris, tri_face, h_face)
+    return fo.pts, fo.loc, fo.parents, fo.node_tri, fo.node_parent, fo.node_face
 
 
 def _preorder(node_parent: np.ndarray, node_face: np.ndarray):
@@ -354,7 +411,6 @@ def build_receiver_mesh(
         max_edge = default_max_edge(scene)
     if not (max_edge > 0 and math.isfinite(max_edge)):
         raise ValueError(f"max_edge must be a positive length in metres, got {max_edge}")
-    F = scene.n_faces
     h_face = face_max_edges(scene, max_edge, max_subsource_power=max_subsource_power, min_area=min_area)
     est = estimate_elements(scene, h_face)
     if est > MAX_ELEMENTS:
@@ -364,9 +420,23 @@ def build_receiver_mesh(
         )
     # occluder-only faces (RadiosityAPI) block rays but are neither meshed nor shot
     meshed = scene.face_kind[scene.triangle_face] != FACE_KIND_OCCLUDER
-    pts, loc, parents, node_tri, node_parent, node_face = _refine(
-        scene.points, scene.local_points, scene.triangles[meshed], scene.triangle_face[meshed], h_face
-    )
+    fo = _refine_forest(scene.points, scene.local_points, scene.triangles[meshed], scene.triangle_face[meshed], h_face)
+    return assemble_mesh(scene, fo, crease_angle_deg)
+
+
+def meshed_forest(scene: Scene, h_face: np.ndarray) -> Forest:
+    """The bisection forest of every meshed face, refined to the per-face maximum edge."""
+    meshed = scene.face_kind[scene.triangle_face] != FACE_KIND_OCCLUDER
+    return _refine_forest(scene.points, scene.local_points, scene.triangles[meshed], scene.triangle_face[meshed], h_face)
+
+
+def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> ReceiverMesh:
+    """The solver's :class:`ReceiverMesh` of a bisection forest (pre-order trees,
+    patches, back-side copies, split vertices).  ``element_raw`` maps every
+    element to its forest node."""
+    F = scene.n_faces
+    pts, loc, parents = fo.pts, fo.loc, fo.parents
+    node_tri, node_parent, node_face = fo.node_tri, fo.node_parent, fo.node_face
     pre, counts, starts, child_sorted = _preorder(node_parent, node_face)
     N = pre.shape[0]
     new_id = np.empty(N, np.int64)
@@ -405,7 +475,7 @@ def build_receiver_mesh(
         fl = np.searchsorted(order_faces, np.arange(F), side="right")
         face_first, face_last = ff, fl
 
-    node_parts = [(tri, face, child_start, child_count, leaf_start, leaf_stop, np.zeros(N, np.int8), size)]
+    node_parts = [(tri, face, child_start, child_count, leaf_start, leaf_stop, np.zeros(N, np.int8), size, pre)]
     patch_face, patch_side, p_ns, p_ne, p_ls, p_le = [], [], [], [], [], []
     n_leaves = int(is_leaf.sum())
     for f in range(F):
@@ -442,6 +512,7 @@ def build_receiver_mesh(
                 leaf_stop[a0:a1] + shift_l,
                 np.ones(a1 - a0, np.int8),
                 size[a0:a1],
+                pre[a0:a1],
             )
         )
         extra_children.append(children[c0:c1] + shift_n)
@@ -462,6 +533,7 @@ def build_receiver_mesh(
     leaf_stop = np.concatenate([p[5] for p in node_parts])
     node_side = np.concatenate([p[6] for p in node_parts])
     subtree = np.concatenate([p[7] for p in node_parts])
+    node_raw = np.concatenate([p[8] for p in node_parts])
     children = np.concatenate([children] + extra_children) if extra_children else children
 
     node_points = pts[tri]  # (N, 3, 3)
@@ -548,6 +620,7 @@ def build_receiver_mesh(
         patch_leaf_start=np.array(p_ls, np.int32),
         patch_leaf_stop=np.array(p_le, np.int32),
         patch_roots=[_roots_in_range(int(s), int(e), subtree) for s, e in zip(p_ns, p_ne)],
+        element_raw=node_raw[leaf_nodes].astype(np.int64),
     )
 
 

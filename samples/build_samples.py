@@ -31,6 +31,7 @@ SAMPLES = {
     "emitter_blocker.usda": (samples.emitter_with_blocker, {"receiver_divisions": 24}),
     "box_under_light.usda": (shadow_scenes.box_under_light, {}),
     "chair_under_light.usda": (shadow_scenes.chair_under_light, {}),
+    "sharp_penumbra.usda": (shadow_scenes.sharp_penumbra, {}),
 }
 
 

@@ -91,3 +91,35 @@ def test_min_angle_is_at_least_half_the_input_min_angle():
     amin = min(angles(P[:, 0], P[:, 1], P[:, 2]).min(), angles(P[:, 1], P[:, 2], P[:, 0]).min(), angles(P[:, 2], P[:, 0], P[:, 1]).min())
     a_in = angles(pts[[0, 1, 2]], pts[[1, 2, 0]], pts[[2, 0, 1]]).min()
     assert amin >= a_in / 2 - 1e-9
+
+
+@settings(max_examples=6, deadline=None)
+@given(seed=st.integers(0, 10_000), rounds=st.integers(1, 5))
+def test_marked_refinement_stays_conforming(seed, rounds):
+    """Forest.refine_marked (adaptive subdivision): random marks, conforming closure."""
+    from radiosity_usd.meshing import Forest, assemble_mesh
+
+    pts, faces = _grid_with_uneven_cells(np.array([0.0, 0.3, 1.0, 1.4]), np.array([0.0, 0.5, 0.9]), 0.0)
+    scene = scene_from_polygons(pts, faces)
+    fo = Forest(scene.points, scene.local_points, scene.triangles, scene.triangle_face)
+    rng = np.random.default_rng(seed)
+    for _ in range(rounds):
+        fo.refine_marked(rng.random(fo.cur.shape[0]) < 0.3)
+    m = assemble_mesh(scene, fo)
+    P = m.ref_points
+    tri = m.vertex_point[m.element_vertices]
+    e = np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]])
+    key, counts = np.unique(np.sort(e, axis=1), axis=0, return_counts=True)
+    assert counts.max() <= 2
+    X = P[np.unique(tri)]
+    A, D = P[key[:, 0]], P[key[:, 1]] - P[key[:, 0]]
+    t = ((X[:, None, :] - A[None]) * D[None]).sum(axis=2) / (D * D).sum(axis=1)[None]
+    off = np.linalg.norm(A[None] + t[..., None] * D[None] - X[:, None], axis=2)
+    assert not np.any((t > 1e-9) & (t < 1 - 1e-9) & (off < 1e-12))  # no T-junction
+    t = scene.triangles
+    a_in = 0.5 * np.linalg.norm(np.cross(pts[t[:, 1]] - pts[t[:, 0]], pts[t[:, 2]] - pts[t[:, 0]]), axis=1)
+    np.testing.assert_allclose(m.element_area.sum(), a_in.sum(), rtol=1e-12)
+    # every new point is the midpoint of its two parents
+    new = np.nonzero(m.ref_parents[:, 0] >= 0)[0]
+    np.testing.assert_array_equal(P[new], 0.5 * (P[m.ref_parents[new, 0]] + P[m.ref_parents[new, 1]]))
+    assert np.all(m.element_raw >= 0) and np.unique(m.element_raw).size == m.n_elements

@@ -22,7 +22,7 @@ from radiosity_usd.io import samples
 
 SAMPLES_DIR = pathlib.Path(__file__).resolve().parents[1] / "samples"
 SAMPLE_FILES = ("cornell_box.usda", "furnace_box.usda", "parallel_squares.usda", "emitter_blocker.usda",
-                "box_under_light.usda", "chair_under_light.usda")
+                "box_under_light.usda", "chair_under_light.usda", "sharp_penumbra.usda")
 CORNELL_DATA = json.loads((SAMPLES_DIR / "cornell_box_data.json").read_text())
 
 

@@ -9,6 +9,7 @@ with a clear umbra, the chair's thin legs cast long penumbrae.
 
 from __future__ import annotations
 
+import math
 import pathlib
 
 import numpy as np
@@ -135,4 +136,46 @@ def chair_under_light(path, *, light_size=0.6, light_height=2.0, light_le=5.0) -
     _light(stage, half=light_size / 2, height=light_height, le=light_le)
     _finish(stage, root, "chair_under_light", dict(light_size=light_size, light_height=light_height, light_le=light_le),
             None, "Thesis §5.6: an area light above a chair (about 43 input polygons).")
+    return _export(stage, path)
+
+
+def sharp_penumbra(path, *, emitter_size=0.4, blocker_size=0.5, blocker_height=1.35, receiver_height=1.5,
+                   receiver_size=3.0, receiver_divisions=2, receiver_reflectance=0.5, emission=1.0 / math.pi
+                   ) -> pathlib.Path:
+    """A sharp penumbra for the adaptive-subdivision error test (issue 5).
+
+    A square emitter (``emitter_size``, radiance ``emission``, black) at z = 0
+    facing up, a black double-sided square blocker (``blocker_size``) at
+    ``blocker_height`` and a square receiver (``receiver_size``, reflectance
+    ``receiver_reflectance``, ``receiver_divisions`` x ``receiver_divisions``
+    coarse quads) facing down at ``receiver_height``.  With the defaults the
+    penumbra on the receiver is about 0.044 m wide.  Nothing the receiver
+    reflects comes back (the emitter and blocker are black and the receiver is
+    flat), so the exact radiosity there is ``rho pi L_e F_visible``, with the
+    visible part of the emitter the emitter minus the blocker projected from the
+    receiving point.
+    """
+    n = int(receiver_divisions)
+    if n < 1 or n != receiver_divisions:
+        raise ValueError(f"sharp_penumbra: receiver_divisions must be an integer >= 1, got {receiver_divisions}")
+    if not (0 < blocker_height < receiver_height):
+        raise ValueError("sharp_penumbra: need 0 < blocker_height < receiver_height")
+    stage, root = _new_stage("Z", 1.0, None, "/World")
+    m_e = _preview_material(stage, "/World/Materials/Emitter", diffuse=(0.0, 0.0, 0.0),
+                            emissive=(emission, emission, emission))
+    m_b = _preview_material(stage, "/World/Materials/Blocker", diffuse=(0.0, 0.0, 0.0), emissive=None)
+    rr = float(receiver_reflectance)
+    m_r = _preview_material(stage, "/World/Materials/Receiver", diffuse=(rr, rr, rr), emissive=None)
+    e, b, r = emitter_size / 2, blocker_size / 2, receiver_size / 2
+    _mesh_from_quads(stage, "/World/Emitter", _quad_grid(-e, e, -e, e, 1, 1, 0.0, up=True), m_e)
+    blocker = _quad_grid(-b, b, -b, b, 1, 1, float(blocker_height), up=False)
+    pts = np.array(blocker[0], float)
+    _define_mesh(stage, "/World/Blocker", pts, [4], [0, 1, 2, 3], m_b, double_sided=True)
+    _mesh_from_quads(stage, "/World/Receiver", _quad_grid(-r, r, -r, r, n, n, float(receiver_height), up=False), m_r)
+    _finish(stage, root, "sharp_penumbra",
+            dict(emitter_size=emitter_size, blocker_size=blocker_size, blocker_height=blocker_height,
+                 receiver_height=receiver_height, receiver_size=receiver_size, receiver_divisions=n,
+                 receiver_reflectance=rr, emission=emission),
+            None, "Issue 5: a 0.4 m emitter, a black 0.5 m blocker at 1.35 m and a 3 m receiver at 1.5 m "
+                  "(a penumbra about 0.044 m wide).")
     return _export(stage, path)

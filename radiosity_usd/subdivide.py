@@ -1,0 +1,1006 @@
+"""Adaptive subdivision along shadow boundaries (thesis ch. 5 and §6.4).
+
+Three parts:
+
+* **Shadow volumes** (§5.2).  For a convex occluder polygon P and a convex area
+  source S not cut by P's plane, the penumbra volume is P's back half-space
+  (away from S) intersected with the half-spaces of the *separating* planes
+  through an edge of P and a vertex of S (light-source vertex planes) or an
+  edge of S and a vertex of P (light-source edge planes), S entirely on their
+  positive side; the umbra volume is P's back half-space intersected with the
+  light-source vertex planes that have all of S on P's side.  A point inside
+  the penumbra volume is partly hidden from S by P, inside the umbra volume
+  wholly.  If P's plane cuts S, P only gets penumbra volumes, one for each
+  piece (it cannot hide a whole source that reaches both of its sides).
+* **Shadow BSP trees** (§5.3, Fig. 5.2): unions of volumes as BSP trees with
+  *in*/*out* leaves, built by filtering volumes down the tree (Chin & Feiner
+  1992), and the front-to-back fragmentation of the scene's polygons, either
+  Chin–Feiner's with the source split up front by every polygon plane that
+  cuts it (§5.4) or the thesis' area-driven traversal (§5.5), which splits the
+  source only at a BSP node whose plane cuts it, forks with copies of the
+  trees and merges them back: :func:`shadow_fragments`.
+* **Adaptive meshing in the solver** (:func:`solve_adaptive`,
+  ``Settings.subdivision = "adaptive"``): the mesh starts coarse; every shot
+  classifies vertices lit / penumbra / umbra against the shooting patch's
+  shadow volumes, gives lit vertices Baum's analytic form factor, umbra
+  vertices nothing and penumbra vertices the form factor times the sampled
+  visible fraction (§5.5), then refines, by conforming longest-edge bisection
+  (:class:`radiosity_usd.meshing.Forest`), elements whose radiosity is not
+  linear to a tolerance or which hide a penumbra between their vertices,
+  bounded by the area threshold (§6.4).  New vertices replay the recorded
+  shots, so they hold exactly what they would hold had they existed from the
+  start.  See ``docs/adaptive.md``.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .errors import SolverError
+from .kernels.shadow import (LEAF_IN, LEAF_OUT, LIT, PENUMBRA, UMBRA, classify_points_tree,
+                             classify_points_volumes, shoot_sampled, triangles_meet_volumes)
+from .kernels.shoot import node_unshot, select_subsources
+from .meshing import LUMINANCE, ReceiverMesh, assemble_mesh, face_max_edges, meshed_forest
+from .scene import FACE_KIND_LIGHT, FACE_KIND_SURFACE, Scene
+
+# ----------------------------------------------------------------------------- geometry
+
+
+def _newell(poly):
+    q = np.roll(poly, -1, axis=0)
+    n = np.array([
+        np.sum((poly[:, 1] - q[:, 1]) * (poly[:, 2] + q[:, 2])),
+        np.sum((poly[:, 2] - q[:, 2]) * (poly[:, 0] + q[:, 0])),
+        np.sum((poly[:, 0] - q[:, 0]) * (poly[:, 1] + q[:, 1])),
+    ])
+    ln = np.linalg.norm(n)
+    return n / ln if ln > 0 else n
+
+
+def polygon_plane(poly):
+    """``[nx, ny, nz, w]`` of a planar polygon (Newell normal, right-hand winding)."""
+    n = _newell(np.asarray(poly, float))
+    return np.array([n[0], n[1], n[2], float(n @ poly.mean(axis=0))])
+
+
+def is_convex(poly, eps=1e-12):
+    """True for a planar, strictly convex polygon (no reflex corner)."""
+    p = np.asarray(poly, float)
+    if p.shape[0] == 3:
+        return True
+    n = _newell(p)
+    e = np.roll(p, -1, axis=0) - p
+    c = np.cross(e, np.roll(e, -1, axis=0)) @ n
+    scale = np.max(np.linalg.norm(e, axis=1)) ** 2
+    return bool(np.all(c > -eps * scale))
+
+
+def convex_hull_polygon(poly):
+    """Convex hull of a planar polygon, as a polygon in the same plane and winding."""
+    p = np.asarray(poly, float)
+    n = _newell(p)
+    a = np.cross(n, [1.0, 0.0, 0.0])
+    if np.linalg.norm(a) < 0.5:
+        a = np.cross(n, [0.0, 1.0, 0.0])
+    a /= np.linalg.norm(a)
+    b = np.cross(n, a)
+    uv = np.stack([p @ a, p @ b], axis=1)
+    order = np.lexsort((uv[:, 1], uv[:, 0]))
+
+    def cross(o, x, y):
+        return (uv[x, 0] - uv[o, 0]) * (uv[y, 1] - uv[o, 1]) - (uv[x, 1] - uv[o, 1]) * (uv[y, 0] - uv[o, 0])
+
+    lower, upper = [], []
+    for i in order:
+        while len(lower) >= 2 and cross(lower[-2], lower[-1], i) <= 0:
+            lower.pop()
+        lower.append(i)
+    for i in order[::-1]:
+        while len(upper) >= 2 and cross(upper[-2], upper[-1], i) <= 0:
+            upper.pop()
+        upper.append(i)
+    hull = lower[:-1] + upper[:-1]  # counter-clockwise about n
+    return p[hull]
+
+
+def split_polygon(poly, plane, eps):
+    """(front, back) parts of a convex polygon cut by ``n . x = w`` (either may be None)."""
+    d = poly @ plane[:3] - plane[3]
+    if np.all(d >= -eps):
+        return poly, None
+    if np.all(d <= eps):
+        return None, poly
+    f, b = [], []
+    n = poly.shape[0]
+    for i in range(n):
+        j = (i + 1) % n
+        pi, di, dj = poly[i], d[i], d[j]
+        if di >= -eps:
+            f.append(pi)
+        if di <= eps:
+            b.append(pi)
+        if (di > eps and dj < -eps) or (di < -eps and dj > eps):
+            x = pi + (di / (di - dj)) * (poly[j] - pi)
+            f.append(x)
+            b.append(x)
+    f = np.array(f) if len(f) >= 3 else None
+    b = np.array(b) if len(b) >= 3 else None
+    return f, b
+
+
+def _plane3(a, b, c):
+    n = np.cross(b - a, c - a)
+    ln = np.linalg.norm(n)
+    if ln <= 0:
+        return None
+    n = n / ln
+    return np.array([n[0], n[1], n[2], float(n @ a)])
+
+
+def _dedupe(planes, tol=1e-9):
+    out = []
+    for p in planes:
+        if not any(np.all(np.abs(p - q) <= tol * (1.0 + abs(q[3]))) for q in out):
+            out.append(p)
+    return out
+
+
+def shadow_volumes(occluder, source, eps):
+    """Penumbra and umbra volumes of a convex occluder w.r.t. a convex source (§5.2).
+
+    Returns ``(penumbra, umbra)``: lists of volumes, each an (m, 4) array of
+    planes with the inside ``n . x < w``.  Empty lists when the source lies in
+    the occluder's plane.  If the occluder's plane cuts the source, one
+    penumbra volume per piece and no umbra.
+    """
+    occ = np.asarray(occluder, float)
+    src = np.asarray(source, float)
+    po = polygon_plane(occ)
+    ds = src @ po[:3] - po[3]
+    if np.all(np.abs(ds) <= eps):
+        return [], []
+    if ds.max() > eps and ds.min() < -eps:
+        pieces = split_polygon(src, po, eps)
+        pen = []
+        for piece in pieces:
+            if piece is not None:
+                p, _ = shadow_volumes(occ, piece, eps)
+                pen += p
+        return pen, []
+    if ds.max() <= eps:
+        po = -po  # the source on the positive side: the inside is behind the occluder
+    cen = occ.mean(axis=0)
+    pen, umb = [po], [po]
+    m, k = occ.shape[0], src.shape[0]
+    for i in range(m):
+        a, b = occ[i], occ[(i + 1) % m]
+        for s in src:
+            pl = _plane3(a, b, s)
+            if pl is None:
+                continue
+            dc = cen @ pl[:3] - pl[3]
+            if abs(dc) <= eps:
+                continue
+            if dc > 0:
+                pl = -pl
+            d = src @ pl[:3] - pl[3]
+            if d.min() >= -eps:
+                pen.append(pl)
+            if d.max() <= eps:
+                umb.append(pl)
+    for j in range(k):
+        a, b = src[j], src[(j + 1) % k]
+        for p in occ:
+            pl = _plane3(a, b, p)
+            if pl is None:
+                continue
+            do = occ @ pl[:3] - pl[3]
+            if do.max() > eps and do.min() < -eps:
+                continue
+            if do.max() > eps:
+                pl = -pl
+            elif do.min() >= -eps:
+                continue  # occluder in the plane (degenerate)
+            d = src @ pl[:3] - pl[3]
+            if d.min() >= -eps:
+                pen.append(pl)
+    return [np.array(_dedupe(pen))], [np.array(_dedupe(umb))]
+
+
+def volume_vertices(planes, box_lo, box_hi, eps):
+    """Corners of the convex volume (inside ``n . x <= w``) clipped to a box; (k, 3)."""
+    box = np.array([[1, 0, 0, box_hi[0]], [-1, 0, 0, -box_lo[0]], [0, 1, 0, box_hi[1]],
+                    [0, -1, 0, -box_lo[1]], [0, 0, 1, box_hi[2]], [0, 0, -1, -box_lo[2]]], float)
+    P = np.concatenate([np.asarray(planes, float).reshape(-1, 4), box])
+    n = P.shape[0]
+    i, j, k = np.array([(a, b, c) for a in range(n) for b in range(a + 1, n) for c in range(b + 1, n)]).T
+    A = np.stack([P[i, :3], P[j, :3], P[k, :3]], axis=1)
+    det = np.linalg.det(A)
+    ok = np.abs(det) > 1e-12
+    if not ok.any():
+        return np.zeros((0, 3))
+    x = np.linalg.solve(A[ok], np.stack([P[i, 3], P[j, 3], P[k, 3]], axis=1)[ok][..., None])[..., 0]
+    inside = np.all(x @ P[:, :3].T - P[:, 3] <= eps, axis=1)
+    return x[inside]
+
+
+def _solid(verts, eps):
+    """A point set spanning a volume (not flat) larger than the tolerance."""
+    if verts is None or verts.shape[0] < 4:
+        return False
+    c = verts - verts.mean(axis=0)
+    sv = np.linalg.svd(c, compute_uv=False)
+    return bool(sv[2] > 10.0 * eps)
+
+
+def _hull_points(pts):
+    if pts.shape[0] <= 12:
+        return pts
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        return pts[ConvexHull(pts).vertices]
+    except (QhullError, ValueError):
+        return pts
+
+
+def _split_points(verts, plane, eps):
+    """The convex hull of ``verts`` cut by a plane: (front, back) point sets or None."""
+    d = verts @ plane[:3] - plane[3]
+    if d.min() >= -eps:
+        return verts, None
+    if d.max() <= eps:
+        return None, verts
+    f = d > eps
+    b = d < -eps
+    on = ~f & ~b
+    pf, pb = verts[f], verts[b]
+    df, db = d[f], d[b]
+    t = df[:, None] / (df[:, None] - db[None, :])
+    x = pf[:, None, :] + t[..., None] * (pb[None, :, :] - pf[:, None, :])
+    x = x.reshape(-1, 3)
+    front = _hull_points(np.concatenate([pf, verts[on], x]))
+    back = _hull_points(np.concatenate([pb, verts[on], x]))
+    return (front if _solid(front, eps) else None), (back if _solid(back, eps) else None)
+
+
+# ----------------------------------------------------------------------------- shadow BSP trees
+
+
+class ShadowBSP:
+    """A union of convex volumes as a BSP tree with *in*/*out* leaves (Fig. 5.2).
+
+    Nodes hold a plane ``[nx, ny, nz, w]``; ``n . x >= w`` is the front.  A
+    child ``>= 0`` is a node index, ``LEAF_OUT`` / ``LEAF_IN`` a leaf.  A volume
+    is inserted by filtering it down the tree (its corners clipped to the scene
+    box decide the sides it reaches) and hanging the chain of its planes,
+    ending in an *in* leaf, at every *out* leaf it reaches.
+    """
+
+    def __init__(self, box_lo, box_hi, eps):
+        self.box_lo = np.asarray(box_lo, float)
+        self.box_hi = np.asarray(box_hi, float)
+        self.eps = float(eps)
+        self.plane: list = []
+        self.front: list = []
+        self.back: list = []
+        self.root = LEAF_OUT
+        self.volumes = 0
+
+    @property
+    def n_nodes(self):
+        return len(self.plane)
+
+    def copy(self):
+        t = ShadowBSP(self.box_lo, self.box_hi, self.eps)
+        t.plane = list(self.plane)
+        t.front = list(self.front)
+        t.back = list(self.back)
+        t.root = self.root
+        t.volumes = self.volumes
+        return t
+
+    def insert(self, planes, verts=None):
+        """Add one convex volume (planes, inside ``n . x < w``); returns False if it is empty.
+
+        The volume is filtered down the tree as a convex point set (its corners
+        in the scene box), split at every node plane it straddles, so it only
+        reaches the cells it overlaps; at an *out* leaf the chain of its planes
+        is hung, ending in an *in* leaf."""
+        planes = np.asarray(planes, float).reshape(-1, 4)
+        if verts is None:
+            verts = volume_vertices(planes, self.box_lo, self.box_hi, self.eps)
+        if not _solid(verts, self.eps):
+            return False
+        self.volumes += 1
+        if self.root == LEAF_IN:
+            return True
+        if self.root == LEAF_OUT:
+            self.root = self._chain(planes, verts)
+            return True
+        stack = [(self.root, verts)]
+        while stack:
+            n, vs = stack.pop()
+            pl = self.plane[n]
+            f, b = _split_points(vs, pl, self.eps)
+            for part, kids in ((f, self.front), (b, self.back)):
+                if part is None:
+                    continue
+                c = kids[n]
+                if c >= 0:
+                    stack.append((c, part))
+                elif c == LEAF_OUT:
+                    kids[n] = self._chain(planes, part)
+        return True
+
+    def _chain(self, planes, verts):
+        keep = list(planes)
+        first = len(self.plane)
+        m = len(keep)
+        for i, q in enumerate(keep):
+            self.plane.append(q)
+            self.front.append(LEAF_OUT)
+            self.back.append(first + i + 1 if i + 1 < m else LEAF_IN)
+        return first
+
+    def arrays(self):
+        """Flattened ``(plane (N, 4), front (N,), back (N,))``, root at node 0."""
+        if self.root < 0:
+            # a leaf root: one node whose both sides are that leaf
+            return (np.zeros((1, 4)), np.array([self.root], np.int32), np.array([self.root], np.int32))
+        assert self.root == 0
+        return (np.ascontiguousarray(np.array(self.plane, float).reshape(-1, 4)),
+                np.array(self.front, np.int32), np.array(self.back, np.int32))
+
+    def contains(self, points):
+        """(n,) bool: the points in an *in* leaf."""
+        pts = np.ascontiguousarray(np.asarray(points, float).reshape(-1, 3))
+        out = np.zeros(pts.shape[0], np.bool_)
+        classify_points_tree(pts, *self.arrays(), out)
+        return out
+
+    def filter_polygon(self, poly):
+        """Fragments of a convex polygon cut by the tree: list of (polygon, inside)."""
+        out = []
+        stack = [(self.root, poly)]
+        while stack:
+            n, p = stack.pop()
+            if n < 0:
+                out.append((p, n == LEAF_IN))
+                continue
+            f, b = split_polygon(p, self.plane[n], self.eps)
+            if f is not None:
+                stack.append((self.front[n], f))
+            if b is not None:
+                stack.append((self.back[n], b))
+        return out
+
+
+# ----------------------------------------------------------------------------- scene polygons
+
+
+def occluder_polygons(scene: Scene):
+    """Convex polygons that block light: every non-light face (a non-convex face
+    is taken as its triangles).  Returns (list of (k, 3) arrays, face of each)."""
+    polys, faces = [], []
+    off = scene.face_offsets
+    for f in range(scene.n_faces):
+        if scene.face_kind[f] == FACE_KIND_LIGHT:
+            continue
+        p = scene.points[scene.face_vertices[off[f]:off[f + 1]]]
+        if is_convex(p):
+            polys.append(p)
+            faces.append(f)
+        else:
+            for t in np.nonzero(scene.triangle_face == f)[0]:
+                polys.append(scene.points[scene.triangles[t]])
+                faces.append(f)
+    return polys, np.array(faces, np.int32)
+
+
+def face_polygon(scene: Scene, f: int):
+    off = scene.face_offsets
+    return scene.points[scene.face_vertices[off[f]:off[f + 1]]]
+
+
+@dataclass
+class VolumeSet:
+    """Flat penumbra/umbra volume lists (planes ``(K, 4)``, per-volume start and count)."""
+
+    pen_planes: np.ndarray
+    pen_start: np.ndarray
+    pen_count: np.ndarray
+    umb_planes: np.ndarray
+    umb_start: np.ndarray
+    umb_count: np.ndarray
+
+    @staticmethod
+    def build(pen: list, umb: list) -> "VolumeSet":
+        def flat(vs):
+            if not vs:
+                return np.zeros((0, 4)), np.zeros(0, np.int64), np.zeros(0, np.int64)
+            cnt = np.array([v.shape[0] for v in vs], np.int64)
+            st = np.concatenate([[0], np.cumsum(cnt)[:-1]])
+            return np.ascontiguousarray(np.concatenate(vs)), st, cnt
+        return VolumeSet(*flat(pen), *flat(umb))
+
+    @property
+    def n_penumbra(self):
+        return int(self.pen_start.shape[0])
+
+    @property
+    def n_umbra(self):
+        return int(self.umb_start.shape[0])
+
+
+def source_volumes(polys, poly_face, source, source_face, eps) -> VolumeSet:
+    """Shadow volumes of every occluder polygon (except the source's own face) w.r.t. ``source``."""
+    pen, umb = [], []
+    for p, f in zip(polys, poly_face):
+        if f == source_face:
+            continue
+        a, b = shadow_volumes(p, source, eps)
+        pen += a
+        umb += b
+    return VolumeSet.build(pen, umb)
+
+
+def classify(points, vols, eps, shots=None):
+    """Classes (``LIT``/``PENUMBRA``/``UMBRA``) of points against volume sets.
+
+    ``vols``: one :class:`VolumeSet` (returns (n,) int8) or a list of them
+    (returns (n, len) int8, one column per set).
+    """
+    single = isinstance(vols, VolumeSet)
+    vl = [vols] if single else list(vols)
+    pts = np.ascontiguousarray(np.asarray(points, float).reshape(-1, 3))
+    out = np.zeros((pts.shape[0], max(1, len(vl))), np.int8)
+    if vl:
+        cat = _concat_sets(vl)
+        classify_points_volumes(pts, *cat, eps, out)
+    return out[:, 0] if single else out[:, :len(vl)]
+
+
+def _concat_sets(vl):
+    def part(planes, start, count, k):
+        return planes, start, count, np.full(start.shape[0], k, np.int64)
+    pp, ps, pc, pk, up, us, uc, uk = [], [], [], [], [], [], [], []
+    po = uo = 0
+    for k, v in enumerate(vl):
+        pp.append(v.pen_planes)
+        ps.append(v.pen_start + po)
+        pc.append(v.pen_count)
+        pk.append(np.full(v.pen_start.shape[0], k, np.int64))
+        po += v.pen_planes.shape[0]
+        up.append(v.umb_planes)
+        us.append(v.umb_start + uo)
+        uc.append(v.umb_count)
+        uk.append(np.full(v.umb_start.shape[0], k, np.int64))
+        uo += v.umb_planes.shape[0]
+    c = np.concatenate
+    return (np.ascontiguousarray(c(pp)), c(ps), c(pc), c(pk), np.ascontiguousarray(c(up)), c(us), c(uc), c(uk))
+
+
+# ----------------------------------------------------------------------------- Chin–Feiner / area-driven
+
+
+class _PolyNode:
+    __slots__ = ("plane", "polys", "front", "back")
+
+    def __init__(self, plane, polys):
+        self.plane = plane
+        self.polys = polys  # list of (id, polygon)
+        self.front = None
+        self.back = None
+
+
+def build_polygon_bsp(polys, eps, candidates=8, rng=None):
+    """Autopartition BSP of convex polygons (splitter: fewest splits among a few candidates).
+
+    ``polys``: list of (id, polygon).  Returns (root, number of fragments)."""
+    rng = np.random.default_rng(0) if rng is None else rng
+
+    def build(items):
+        if not items:
+            return None
+        cand = list(range(min(candidates, len(items))))
+        best, best_cost = 0, None
+        for ci in cand:
+            pl = polygon_plane(items[ci][1])
+            splits = 0
+            for _, q in items:
+                d = q @ pl[:3] - pl[3]
+                if d.max() > eps and d.min() < -eps:
+                    splits += 1
+            if best_cost is None or splits < best_cost:
+                best, best_cost = ci, splits
+        pl = polygon_plane(items[best][1])
+        node = _PolyNode(pl, [])
+        fr, bk = [], []
+        for pid, q in items:
+            d = q @ pl[:3] - pl[3]
+            if np.all(np.abs(d) <= eps):
+                node.polys.append((pid, q))
+                continue
+            f, b = split_polygon(q, pl, eps)
+            if f is not None:
+                fr.append((pid, f))
+            if b is not None:
+                bk.append((pid, b))
+        node.front = build(fr)
+        node.back = build(bk)
+        return node
+
+    return build(list(polys))
+
+
+def _count_nodes(node):
+    if node is None:
+        return 0, 0
+    a, fa = _count_nodes(node.front)
+    b, fb = _count_nodes(node.back)
+    return 1 + a + b, len(node.polys) + fa + fb
+
+
+def shadow_fragments(scene: Scene, method: str = "area_driven", *, source_face: int | None = None,
+                     return_fragments: bool = False):
+    """Fragment the scene's polygons along the shadows of one area source (§5.3-5.5).
+
+    ``method``: ``"chin_feiner"`` splits the source up front by every polygon
+    plane that cuts it and runs the front-to-back traversal once per piece,
+    each with empty shadow trees (§5.4); ``"area_driven"`` traverses with the
+    whole source and splits it only at a node whose plane cuts it, forking with
+    copies of the trees and merging them back (§5.5).  Every receiving
+    polygon is filtered by the penumbra and umbra trees into lit, penumbra and
+    umbra fragments; later pieces refine the fragments made by earlier ones.
+
+    Returns a dict: input polygons, output polygons (fragments), source pieces
+    (up-front), forks, fragments per class, tree nodes, seconds.
+    """
+    if method not in ("chin_feiner", "area_driven"):
+        raise SolverError(f"shadow_fragments: method must be chin_feiner or area_driven, got {method!r}")
+    t0 = time.perf_counter()
+    diag = scene.scene_diagonal() or 1.0
+    eps = 1e-9 * diag
+    lo = scene.points.min(axis=0) - 0.01 * diag
+    hi = scene.points.max(axis=0) + 0.01 * diag
+    if source_face is None:
+        e = scene.face_emission @ LUMINANCE
+        source_face = int(np.argmax(e))
+    src = convex_hull_polygon(face_polygon(scene, source_face))
+    polys, pf = occluder_polygons(scene)
+    items = [(i, p) for i, (p, f) in enumerate(zip(polys, pf)) if f != source_face]
+    n_input = len({int(pf[i]) for i, _ in items})
+    root = build_polygon_bsp(items, eps)
+    # fragments per BSP polygon piece: list of convex polygons (with the latest class)
+    frags: dict = {}
+    counters = dict(forks=0, filtered=0)
+
+    def process(pid, poly, piece, state):
+        key = id(poly)
+        cur = frags.get(key)
+        if cur is None:
+            cur = [(poly, None)]
+        pl = polygon_plane(poly)
+        ds = piece @ pl[:3] - pl[3]
+        if ds.max() > eps:  # the polygon faces (part of) the source: it receives, so it is fragmented
+            new = []
+            for fp, was in cur:
+                for q, in_pen in state["pen"].filter_polygon(fp):
+                    if not in_pen:
+                        new.append((q, _combine(was, LIT)))
+                        continue
+                    for r, in_umb in state["umb"].filter_polygon(q):
+                        new.append((r, _combine(was, UMBRA if in_umb else PENUMBRA)))
+            counters["filtered"] += 1
+            cur = new
+        frags[key] = cur
+        pen, umb = shadow_volumes(poly, piece, eps)
+        for v in pen:
+            if state["pen"].insert(v):
+                state["pen_log"].append((pid, v))
+        for v in umb:
+            if state["umb"].insert(v):
+                state["umb_log"].append((pid, v))
+
+    def shoot(piece, node, state):
+        if node is None:
+            return
+        d = piece @ node.plane[:3] - node.plane[3]
+        if d.min() >= -eps or d.max() <= eps:
+            # the source on one side (or in the plane): that side's subtree is nearer
+            if d.min() >= -eps:
+                near, far = node.front, node.back
+            else:
+                near, far = node.back, node.front
+            shoot(piece, near, state)
+            for pid, poly in node.polys:
+                process(pid, poly, piece, state)
+            shoot(piece, far, state)
+            return
+        # the node's plane cuts the source: fork (area-driven only; Chin-Feiner pre-split)
+        counters["forks"] += 1
+        sp, sn = split_polygon(piece, node.plane, eps)
+        st1 = dict(pen=state["pen"].copy(), umb=state["umb"].copy(), pen_log=[], umb_log=[])
+        st2 = dict(pen=state["pen"].copy(), umb=state["umb"].copy(), pen_log=[], umb_log=[])
+        shoot(sp, node, st1)
+        shoot(sn, node, st2)
+        # merge: penumbra = union (re-insert the second branch's volumes into the first's
+        # tree); umbra = intersection: the old tree plus, per polygon, the intersection
+        # of its umbrae from the two pieces (its umbra w.r.t. the whole piece; points
+        # hidden only by several polygons together are left in the penumbra, and sampled)
+        for _, v in st2["pen_log"]:
+            st1["pen"].insert(v)
+        umb = state["umb"]
+        inter = []
+        second = {}
+        for pid, b in st2["umb_log"]:
+            second.setdefault(pid, []).append(b)
+        for pid, a in st1["umb_log"]:
+            for b in second.get(pid, ()):
+                v = np.concatenate([a, b])
+                if umb.insert(v):
+                    inter.append((pid, v))
+        state["pen"] = st1["pen"]
+        state["pen_log"] += st1["pen_log"] + st2["pen_log"]
+        state["umb_log"] += inter
+
+    if method == "chin_feiner":
+        pieces = [src]
+        planes = _dedupe([polygon_plane(p) for _, p in items])
+        for pl in planes:
+            nxt = []
+            for s in pieces:
+                f, b = split_polygon(s, pl, eps)
+                if f is not None and b is not None:
+                    nxt += [f, b]
+                else:
+                    nxt.append(s)
+            pieces = nxt
+    else:
+        pieces = [src]
+    nodes_max = 0
+    for piece in pieces:
+        state = dict(pen=ShadowBSP(lo, hi, eps), umb=ShadowBSP(lo, hi, eps), pen_log=[], umb_log=[])
+        shoot(piece, root, state)
+        nodes_max = max(nodes_max, state["pen"].n_nodes + state["umb"].n_nodes)
+    cls = [LIT if c is None else c for v in frags.values() for _, c in v]
+    n_bsp, n_bsp_polys = _count_nodes(root)
+    return dict(method=method, input_polygons=n_input, bsp_fragments=n_bsp_polys, output_polygons=len(cls),
+                source_pieces=len(pieces), forks=counters["forks"], lit=cls.count(LIT),
+                penumbra=cls.count(PENUMBRA), umbra=cls.count(UMBRA), shadow_tree_nodes=nodes_max,
+                time_s=time.perf_counter() - t0,
+                **({"fragments": [(q, LIT if c is None else c) for v in frags.values() for q, c in v]}
+                   if return_fragments else {}))
+
+
+def _combine(was, now):
+    """Class of a fragment over several source pieces: lit (umbra) only if lit (umbra) for all."""
+    if was is None or was == now:
+        return now
+    return PENUMBRA
+
+
+# ----------------------------------------------------------------------------- adaptive solver
+
+
+def lattice_samples(m: int) -> np.ndarray:
+    """(m, 3) barycentric coordinates of m evenly spread points on a triangle: a
+    rank-1 (Fibonacci-like) lattice on the unit square, folded onto the triangle."""
+    g = (math.sqrt(5.0) - 1.0) / 2.0
+    i = np.arange(m)
+    u = (i + 0.5) / m
+    v = np.mod(0.5 / m + i * g, 1.0)
+    flip = u + v > 1.0
+    u = np.where(flip, 1.0 - u, u)
+    v = np.where(flip, 1.0 - v, v)
+    return np.ascontiguousarray(np.stack([1.0 - u - v, u, v], axis=1))
+
+
+@dataclass
+class AdaptiveOptions:
+    """Refinement controls of :func:`solve_adaptive` (see docs/adaptive.md)."""
+
+    tolerance: float = 3e-7
+    """Refine an element while its radiosity at the midpoint of its longest edge
+    differs from the linear interpolation of the edge's ends (the change of the
+    gradient, luminance) by so much that deviation x element area exceeds this
+    fraction of (largest radiosity so far x receiving area): an element's share
+    of the L1 error between vertices (``area_weighted``)."""
+    change_tolerance: float | None = None
+    """If set, also refine penumbra elements while the change of radiosity
+    across them exceeds this fraction of the largest radiosity."""
+    min_area: float | None = None
+    """Smallest element area (m^2); default ``Settings.area_threshold``, else
+    (1e-3 x scene diagonal)^2."""
+    samples: int = 89
+    """Sample points per subsource for penumbra vertices (§5.5)."""
+    coarse_samples: int = 9
+    """Sample points for shots that carry less than ``dense_power`` of the emitted
+    power (secondary shots: soft shadows, many penumbra vertices)."""
+    dense_power: float = 0.02
+    area_weighted: bool = True
+    """Compare deviation x element area with tolerance x largest radiosity x
+    receiving area (equidistributes the L1 error); False: the deviation alone."""
+    max_rounds: int = 40
+    """Refinement rounds per shot."""
+    max_elements: int = 2_000_000
+
+
+@dataclass
+class _Shot:
+    sub_pts: np.ndarray
+    sub_nrm: np.ndarray
+    sub_u: np.ndarray
+    vols: VolumeSet
+    samples: np.ndarray
+
+
+def _replay(shots, pts, nrm, rho, recv, samples, eps_len, eps, bsp, chunk=64):
+    """What points receive from recorded shots (reflectance applied); (n, 3), rays.
+    Each shot uses its own sample points (``samples`` is unused, kept for the signature)."""
+    out = np.zeros((pts.shape[0], 3))
+    rays = 0
+    i = 0
+    while i < len(shots):
+        j = i
+        while j < len(shots) and j - i < chunk and shots[j].samples is shots[i].samples:
+            j += 1
+        o, r = _replay_group(shots[i:j], pts, nrm, rho, recv, shots[i].samples, eps_len, eps, bsp)
+        out += o
+        rays += r
+        i = j
+    return out, rays
+
+
+def _replay_group(shots, pts, nrm, rho, recv, samples, eps_len, eps, bsp, chunk=64):
+    n = pts.shape[0]
+    out = np.zeros((n, 3))
+    total_rays = 0
+    if n == 0 or not shots:
+        return out, 0
+    pts = np.ascontiguousarray(pts)
+    nrm = np.ascontiguousarray(nrm)
+    rho = np.ascontiguousarray(rho)
+    recv = np.ascontiguousarray(recv)
+    d = np.zeros((n, 3))
+    rays = np.zeros(n, np.int64)
+    for c0 in range(0, len(shots), chunk):
+        group = shots[c0:c0 + chunk]
+        cls = np.ascontiguousarray(classify(pts, [s.vols for s in group], eps))
+        sub_shot = np.concatenate([np.full(s.sub_pts.shape[0], k, np.int32) for k, s in enumerate(group)])
+        sp = np.ascontiguousarray(np.concatenate([s.sub_pts for s in group]))
+        sn = np.ascontiguousarray(np.concatenate([s.sub_nrm for s in group]))
+        su = np.ascontiguousarray(np.concatenate([s.sub_u for s in group]))
+        shoot_sampled(pts, nrm, rho, recv, cls, sub_shot, sp, sn, su, samples, eps_len, *bsp.arrays(), d, rays)
+        out += d
+        total_rays += int(rays.sum())
+    return out, total_rays
+
+
+def _vertex_keys(mesh: ReceiverMesh, n_faces: int):
+    corner_v = mesh.element_vertices.reshape(-1).astype(np.int64)
+    face = np.repeat(mesh.element_face.astype(np.int64), 3)
+    side = np.repeat(mesh.element_side.astype(np.int64), 3)
+    point = mesh.vertex_point.astype(np.int64)[corner_v]
+    return (point * n_faces + face) * 2 + side, corner_v
+
+
+def _map_vertices(old: ReceiverMesh, new: ReceiverMesh, n_faces: int):
+    """(V_new,) old vertex id of each new vertex (same point, face and side), -1 if new."""
+    ok, ov = _vertex_keys(old, n_faces)
+    order = np.argsort(ok, kind="stable")
+    ok, ov = ok[order], ov[order]
+    nk, nv = _vertex_keys(new, n_faces)
+    pos = np.minimum(np.searchsorted(ok, nk), max(ok.size - 1, 0))
+    found = ok[pos] == nk if ok.size else np.zeros(nk.size, bool)
+    vmap = np.full(new.n_vertices, -1, np.int64)
+    vmap[nv[found]] = ov[pos[found]]
+    return vmap
+
+
+def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = None, progress=None, observer=None):
+    """Progressive refinement on a mesh refined along shadow boundaries and radiosity gradients.
+
+    ``settings``: :class:`radiosity_usd.solver.Settings` (``max_edge`` is the
+    coarse starting edge).  Returns a :class:`radiosity_usd.solver.Solution`.
+    """
+    from .solver import Solution, build_occluders  # late: solver dispatches here
+
+    opts = options or AdaptiveOptions()
+    settings = settings.resolved(scene)
+    t0 = time.perf_counter()
+    diag = scene.scene_diagonal() or 1.0
+    eps = 1e-9 * diag
+    eps_len = settings.ray_epsilon
+    min_area = opts.min_area if opts.min_area is not None else (
+        settings.area_threshold if settings.area_threshold is not None else (1e-3 * diag) ** 2)
+    if not (min_area > 0 and math.isfinite(min_area)):
+        raise SolverError(f"adaptive subdivision needs a positive minimum element area, got {min_area!r}")
+    if opts.samples < 1:
+        raise SolverError(f"adaptive subdivision needs at least one sample per subsource, got {opts.samples!r}")
+    samples = lattice_samples(int(opts.samples))
+    coarse = lattice_samples(max(1, int(opts.coarse_samples)))
+    h_face = face_max_edges(scene, settings.max_edge, max_subsource_power=settings.max_subsource_power,
+                            min_area=settings.area_threshold)
+    fo = meshed_forest(scene, h_face)
+    crease = settings.crease_angle
+    mesh = assemble_mesh(scene, fo, crease)
+    bsp = build_occluders(scene, settings.bsp_seed)
+    polys, poly_face = occluder_polygons(scene)
+    F = scene.n_faces
+    emis_face = math.pi * scene.face_emission
+    # unshot radiosity per forest node and side; children inherit their parent's
+    u_raw = np.repeat(emis_face[fo.node_face][:, None, :], 2, axis=1)
+    face_min_area = np.where(np.isnan(scene.face_min_area), min_area, scene.face_min_area)
+    lum = LUMINANCE.copy()
+    received = np.zeros((mesh.n_vertices, 3))
+    shots: list[_Shot] = []
+    stats = dict(shots=0, rays=0, subsources=0, residual=0.0, converged=True, visibility="sampled",
+                 subdivision="adaptive", refinement_rounds=0, replayed_vertices=0)
+    unshot = u_raw[mesh.element_raw, mesh.element_side]
+    emitted = float((mesh.element_area * (unshot @ lum)).sum())
+    stats["emitted_power_w"] = emitted
+    if mesh.n_elements == 0 or emitted <= 0:
+        return Solution(mesh=mesh, radiosity=mesh.vertex_emission.copy(), settings=settings, stats=stats)
+    max_power = settings.max_subsource_power * emitted
+    subs = np.empty(max(1, mesh.node_area.shape[0]), np.int32)
+    total_rays = 0
+    t_refine = 0.0
+    residual = 1.0
+    while True:
+        unshot = u_raw[mesh.element_raw, mesh.element_side]
+        elem_power = mesh.element_area * (unshot @ lum)
+        patch_power = np.add.reduceat(elem_power, mesh.patch_leaf_start.astype(np.int64))
+        residual = float(patch_power.sum()) / emitted
+        if residual < settings.tolerance:
+            break
+        if stats["shots"] >= settings.max_shots:
+            stats["converged"] = False
+            break
+        p = int(np.argmax(patch_power))
+        ns, ne = int(mesh.patch_node_start[p]), int(mesh.patch_node_stop[p])
+        node_u = np.zeros((mesh.node_area.shape[0], 3))
+        node_unshot(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, unshot, mesh.node_area, node_u)
+        if subs.shape[0] < mesh.node_area.shape[0]:
+            subs = np.empty(mesh.node_area.shape[0], np.int32)
+        k = select_subsources(mesh.patch_roots[p], mesh.node_area, mesh.node_edge, node_u,
+                              mesh.node_child_start, mesh.node_child_count, mesh.node_children,
+                              lum, max_power, settings.max_subsource_edge, subs)
+        sel = subs[:k].copy()
+        face = int(mesh.patch_face[p])
+        src = convex_hull_polygon(face_polygon(scene, face))
+        vols = source_volumes(polys, poly_face, src, face, eps)
+        dense = float(patch_power[p]) >= opts.dense_power * emitted
+        shot = _Shot(np.ascontiguousarray(mesh.node_points[sel]), np.ascontiguousarray(mesh.node_normal[sel]),
+                     np.ascontiguousarray(node_u[sel]), vols, samples if dense else coarse)
+        d_rad, r = _replay([shot], mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_reflectance,
+                           mesh.vertex_receiver, samples, eps_len, eps, bsp)
+        total_rays += r
+        # ---------------------------------------------------------- refinement rounds
+        t1 = time.perf_counter()
+        tested = np.zeros(fo.n_nodes, bool)
+        for _round in range(opts.max_rounds):
+            scale = float(np.max(((received + d_rad) @ lum)[mesh.vertex_receiver], initial=0.0))
+            if scale <= 0 or mesh.n_elements >= opts.max_elements:
+                break
+            mark = _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples, eps_len, eps, bsp)
+            if mark is None:
+                break
+            raw_marked, raw_ok = mark
+            tested[raw_ok] = True
+            if raw_marked.size == 0:
+                break
+            need = np.isin(fo.cur_node, raw_marked)
+            n_old = fo.n_nodes
+            fo.refine_marked(need)
+            par = fo.node_parent
+            new = np.arange(n_old, fo.n_nodes)
+            u_raw = np.concatenate([u_raw, np.zeros((new.size, 2, 3))])
+            for _ in range(3):  # a round nests at most two levels
+                u_raw[new] = u_raw[par[new]]
+            tested = np.concatenate([tested, np.zeros(new.size, bool)])
+            old = mesh
+            mesh = assemble_mesh(scene, fo, crease)
+            vmap = _map_vertices(old, mesh, F)
+            keep = vmap >= 0
+            # a boundary vertex's sample point moves as its elements shrink: evaluate it again
+            keep[keep] = np.all(mesh.vertex_sample[keep] == old.vertex_sample[vmap[keep]], axis=1)
+            rec_new = np.zeros((mesh.n_vertices, 3))
+            d_new = np.zeros((mesh.n_vertices, 3))
+            rec_new[keep] = received[vmap[keep]]
+            d_new[keep] = d_rad[vmap[keep]]
+            fresh = np.nonzero(~keep)[0]
+            if fresh.size:
+                args = (mesh.vertex_sample[fresh], mesh.vertex_normal[fresh], mesh.vertex_reflectance[fresh],
+                        mesh.vertex_receiver[fresh])
+                old_part, r1 = _replay(shots, *args, samples, eps_len, eps, bsp)
+                cur_part, r2 = _replay([shot], *args, samples, eps_len, eps, bsp)
+                rec_new[fresh] = old_part
+                d_new[fresh] = cur_part
+                total_rays += r1 + r2
+                stats["replayed_vertices"] += int(fresh.size)
+            received, d_rad = rec_new, d_new
+            stats["refinement_rounds"] += 1
+        t_refine += time.perf_counter() - t1
+        # ---------------------------------------------------------- bookkeeping of the shot
+        shots.append(shot)
+        patch_leaves = (mesh.element_face == face) & (mesh.element_side == mesh.patch_side[p])
+        u_raw[mesh.element_raw[patch_leaves], mesh.element_side[patch_leaves]] = 0.0
+        gain = d_rad[mesh.element_vertices].mean(axis=1)
+        np.add.at(u_raw, (mesh.element_raw, mesh.element_side), gain)
+        received += d_rad
+        stats["shots"] += 1
+        stats["subsources"] += k
+        if progress is not None or observer is not None:
+            un = u_raw[mesh.element_raw, mesh.element_side]
+            res = float((mesh.element_area * (un @ lum)).sum()) / emitted
+            if progress is not None:
+                progress(stats["shots"], res)
+            if observer is not None:
+                observer(stats["shots"], res, mesh, mesh.vertex_emission + received)
+    if not np.all(np.isfinite(received)) or np.any(received < 0):
+        raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
+    stats.update(rays=total_rays, residual=residual, vertices=mesh.n_vertices, elements=mesh.n_elements,
+                 time_refine_s=t_refine, time_shoot_s=time.perf_counter() - t0, time_mesh_s=0.0, time_bsp_s=0.0,
+                 bsp_nodes=int(bsp.n_nodes), bsp_references=int(bsp.n_references),
+                 occluder_triangles=int(bsp.v0.shape[0]), min_element_area=float(min_area))
+    return Solution(mesh=mesh, radiosity=mesh.vertex_emission + received, settings=settings, stats=stats)
+
+
+def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples, eps_len, eps, bsp):
+    """Elements to split in this round: (raw ids to split, raw ids that passed)."""
+    ev = mesh.element_vertices
+    raw = mesh.element_raw
+    cand = mesh.vertex_receiver[ev[:, 0]] & ~tested[raw] & (mesh.element_area >= 2.0 * face_min_area[mesh.element_face])
+    cand &= scene.face_kind[mesh.element_face] == FACE_KIND_SURFACE
+    cand &= (mesh.vertex_reflectance[ev[:, 0]] @ LUMINANCE) > 0.0  # black surfaces stay coarse
+    ci = np.nonzero(cand)[0]
+    if ci.size == 0:
+        return None
+    dl = d_rad @ LUMINANCE
+    recv_el = mesh.vertex_receiver[ev[:, 0]] & (scene.face_kind[mesh.element_face] == FACE_KIND_SURFACE)
+    recv_el &= (mesh.vertex_reflectance[ev[:, 0]] @ LUMINANCE) > 0.0
+    receiving_area = float(mesh.element_area[recv_el].sum())
+    P = mesh.ref_points[mesh.vertex_point[ev[ci]]]  # (C, 3, 3)
+    L = np.stack([np.linalg.norm(P[:, 1] - P[:, 0], axis=1), np.linalg.norm(P[:, 2] - P[:, 1], axis=1),
+                  np.linalg.norm(P[:, 0] - P[:, 2], axis=1)], axis=1)
+    top = L.max(axis=1)
+    j = np.argmax(L >= (top * (1.0 - 1e-9))[:, None], axis=1)
+    rows = np.arange(ci.size)
+    va = ev[ci, j]
+    vb = ev[ci, (j + 1) % 3]
+    mid = 0.5 * (P[rows, j] + P[rows, (j + 1) % 3])
+    cen = P.mean(axis=1)
+    mid = mid + (cen - mid) * 1e-4
+    nrm = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1), 1e-300)[:, None]
+    rho = mesh.vertex_reflectance[ev[ci, 0]]
+    dm, _ = _replay([shot], mid, nrm, rho, np.ones(ci.size, np.bool_), samples, eps_len, eps, bsp)
+    dev = np.abs(dm @ LUMINANCE - 0.5 * (dl[va] + dl[vb]))
+    if opts.area_weighted:
+        # the element's share of the L1 error: deviation times area, against the
+        # tolerance times the largest radiosity times the receiving area
+        split = dev * mesh.element_area[ci] > opts.tolerance * scale * receiving_area
+    else:
+        split = dev > opts.tolerance * scale
+    vcls = classify(mesh.vertex_sample[ev[ci]].reshape(-1, 3), shot.vols, eps).reshape(-1, 3)
+    any_pen = (vcls == PENUMBRA).any(axis=1)
+    if opts.change_tolerance is not None:
+        change = dl[ev[ci]].max(axis=1) - dl[ev[ci]].min(axis=1)
+        split |= any_pen & (change > opts.change_tolerance * scale)
+    # a penumbra hidden between the vertices (none of them in it) is found by
+    # clipping the element with the penumbra volumes
+    hide = ~split & ~any_pen & ~(vcls == UMBRA).all(axis=1)
+    if hide.any() and shot.vols.n_penumbra:
+        hi = np.nonzero(hide)[0]
+        meets = np.zeros(hi.size, np.bool_)
+        v = shot.vols
+        triangles_meet_volumes(np.ascontiguousarray(P[hi]), v.pen_planes, v.pen_start, v.pen_count,
+                               1e-9 * float(mesh.element_area.max()), eps, meets)
+        split[hi[meets]] = True
+    return raw[ci[split]], raw[ci[~split]]

@@ -1,0 +1,340 @@
+"""Adaptive subdivision along shadow boundaries (issue 5, thesis ch. 5).
+
+References are independent: shadow classes against rays to many source points
+traced with tests/naive.py (all triangles, no BSP); radiosity against the exact
+clipping of the emitter by the projected blocker with Baum's formula in
+tests/exact_penumbra.py; meshes against brute-force geometric checks.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from exact_penumbra import exact_radiosity, interpolate_on_triangles
+from naive import naive_occluded
+from radiosity_usd.kernels.shadow import LIT, PENUMBRA, UMBRA
+from radiosity_usd.meshing import LUMINANCE
+from radiosity_usd.scene import scene_from_polygons
+from radiosity_usd.solver import Settings, solve
+from radiosity_usd.subdivide import (ShadowBSP, VolumeSet, classify, shadow_fragments,
+                                     shadow_volumes)
+
+# ------------------------------------------------------------------ helpers
+
+
+def _square(cx, cy, z, half, up):
+    q = [(cx - half, cy - half, z), (cx + half, cy - half, z), (cx + half, cy + half, z), (cx - half, cy + half, z)]
+    return q if up else q[::-1]
+
+
+def _sharp_scene(*, emitters=((0.0, 0.0, 1.0),), e=0.2, b=0.25, zb=1.35, zr=1.5, n=2, rho=0.5, extra=()):
+    """The issue's sharp-penumbra scene (emitters (cx, cy, radiosity)), one mesh."""
+    polys, refl, emis = [], [], []
+    for cx, cy, big_e in emitters:
+        polys.append(_square(cx, cy, 0.0, e, True))
+        refl.append(0.0)
+        emis.append(big_e / math.pi)
+    polys.append(_square(0.0, 0.0, zb, b, False))
+    refl.append(0.0)
+    emis.append(0.0)
+    g = np.linspace(-1.5, 1.5, n + 1)
+    for j in range(n):
+        for i in range(n):
+            polys.append([(g[i], g[j], zr), (g[i], g[j + 1], zr), (g[i + 1], g[j + 1], zr), (g[i + 1], g[j], zr)])
+            refl.append(rho)
+            emis.append(0.0)
+    for q in extra:
+        polys.append(q)
+        refl.append(0.0)
+        emis.append(0.0)
+    pts = np.array([p for q in polys for p in q], float)
+    uniq, inv = np.unique(np.round(pts, 12), axis=0, return_inverse=True)
+    inv = inv.reshape(-1)
+    faces, k = [], 0
+    for q in polys:
+        faces.append(list(inv[k:k + len(q)]))
+        k += len(q)
+    r = np.array(refl)[:, None] * np.ones(3)
+    em = np.array(emis)[:, None] * np.ones(3)
+    return scene_from_polygons(uniq, faces, reflectance=r, emission=em)
+
+
+def _receiver(sol, scene, zr=1.5):
+    m = sol.mesh
+    z = m.ref_points[m.vertex_point][:, 2]
+    el = np.all(np.abs(z[m.element_vertices] - zr) < 1e-12, axis=1) & (m.vertex_reflectance[m.element_vertices[:, 0], 0] > 0)
+    return el
+
+
+def _l1(sol, scene, exact, n=40000, seed=3):
+    m = sol.mesh
+    el = _receiver(sol, scene)
+    P = m.ref_points[m.vertex_point[m.element_vertices[el]]]
+    vals = (sol.radiosity @ LUMINANCE)[m.element_vertices[el]]
+    q = np.random.default_rng(seed).uniform(-1.5, 1.5, (n, 2))
+    got = interpolate_on_triangles(P[..., :2], vals, q)
+    ex = exact(np.column_stack([q, np.full(n, 1.5)]))
+    return float(np.abs(got - ex).sum() / ex.sum()), int(np.unique(m.vertex_point[m.element_vertices[el]]).size)
+
+
+def _exact_one(p):
+    return exact_radiosity(p, e=0.2, b=0.25, zb=1.35, zr=1.5, rho=0.5, radiosity_emitter=1.0)
+
+
+@pytest.fixture(scope="module")
+def adaptive_sharp():
+    scene = _sharp_scene()
+    sol = solve(scene, Settings(max_edge=0.5, subdivision="adaptive"))
+    return scene, sol
+
+
+# ------------------------------------------------------------------ shadow volumes
+
+
+def _sample_source(src, m):
+    u, v = np.meshgrid((np.arange(m) + 0.5) / m, (np.arange(m) + 0.5) / m)
+    u, v = u.ravel(), v.ravel()
+    a, b, c, d = src
+    return ((1 - u) * (1 - v))[:, None] * a + (u * (1 - v))[:, None] * b + (u * v)[:, None] * c + ((1 - u) * v)[:, None] * d
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_shadow_volumes_classify_like_brute_force_rays(seed):
+    rng = np.random.default_rng(seed)
+    # a tilted source quad near z = 0 and two random convex occluders above it
+    src = np.array(_square(0, 0, 0, 0.3, True), float)
+    tilt = rng.normal(0, 0.15, 2)
+    src[:, 2] += src[:, 0] * tilt[0] + src[:, 1] * tilt[1]
+    occs = []
+    for _ in range(2):
+        c = rng.uniform(-0.3, 0.3, 3) + (0, 0, 1.0)
+        k = rng.integers(3, 5)
+        ang = np.sort(rng.uniform(0, 2 * np.pi, k))
+        r = rng.uniform(0.15, 0.4)
+        t1, t2 = rng.normal(0, 0.3, 2)
+        p = np.stack([c[0] + r * np.cos(ang), c[1] + r * np.sin(ang), np.zeros(k)], axis=1)
+        p[:, 2] = c[2] + (p[:, 0] - c[0]) * t1 + (p[:, 1] - c[1]) * t2
+        occs.append(p)
+    pen, umb = [], []
+    for o in occs:
+        a, b = shadow_volumes(o, src, 1e-12)
+        pen += a
+        umb += b
+    vols = VolumeSet.build(pen, umb)
+    x = np.column_stack([rng.uniform(-1.2, 1.2, 150), rng.uniform(-1.2, 1.2, 150), rng.uniform(1.3, 2.5, 150)])
+    cls = classify(x, vols, 1e-12)
+    S = _sample_source(src, 12)
+    verts_all, tri_all = [], []
+    base = 0
+    for o in occs:
+        verts_all.append(o)
+        tri_all += [[base, base + k, base + k + 1] for k in range(1, len(o) - 1)]
+        base += len(o)
+    V = np.concatenate(verts_all)
+    T = np.array(tri_all)
+    frac = np.empty(x.shape[0])
+    for i, p in enumerate(x):
+        frac[i] = np.mean([naive_occluded(V, T, s, p - s, 1e-9, 1 - 1e-9) for s in S])
+    assert np.all(frac[cls == LIT] == 0.0)  # lit: every ray reaches the point
+    assert np.all(frac[cls == UMBRA] == 1.0)  # umbra: every ray is blocked
+    assert np.all(cls[(frac > 0) & (frac < 1)] == PENUMBRA)  # partly hidden is penumbra
+    assert (cls == PENUMBRA).any() and (cls == LIT).any()
+    # the shadow BSP trees (union of the volumes) agree with the flat lists
+    lo, hi = np.full(3, -5.0), np.full(3, 5.0)
+    tp, tu = ShadowBSP(lo, hi, 1e-12), ShadowBSP(lo, hi, 1e-12)
+    for v in pen:
+        tp.insert(v)
+    for v in umb:
+        tu.insert(v)
+    np.testing.assert_array_equal(tp.contains(x), cls != LIT)
+    np.testing.assert_array_equal(tu.contains(x), cls == UMBRA)
+
+
+# ------------------------------------------------------------------ the adaptive solver
+
+
+def test_adaptive_mesh_reaches_the_error_with_few_vertices(adaptive_sharp):
+    scene, sol = adaptive_sharp
+    err, nv = _l1(sol, scene, _exact_one)
+    # issue 5: 0.1 % L1 between vertices; the uniform bisection mesh that reaches it
+    # has 33,025 receiver vertices (test_uniform_mesh_needs_ten_times_more_vertices)
+    assert err < 1e-3
+    assert nv * 10 <= 33025
+
+
+def test_lit_vertices_are_exact_and_the_umbra_is_dark(adaptive_sharp):
+    scene, sol = adaptive_sharp
+    m = sol.mesh
+    el = _receiver(sol, scene)
+    v = np.unique(m.element_vertices[el])
+    p = m.vertex_sample[v]
+    ex = _exact_one(p)
+    got = sol.radiosity[v] @ LUMINANCE
+    r = np.abs(p[:, :2]).max(axis=1)
+    # geometric classes: lit beyond the penumbra, umbra inside (with a margin)
+    lit = r > 0.3 + 1e-6
+    umbra = r < 0.2555 - 1e-6
+    assert lit.sum() > 50 and umbra.sum() > 5
+    np.testing.assert_allclose(got[lit], ex[lit], rtol=1e-9)
+    assert np.all(got[umbra] == 0.0)
+    # penumbra vertices: the sampled visible fraction, within a few per cent of the source
+    pen = ~lit & ~umbra
+    assert np.max(np.abs(got[pen] - ex[pen])) < 0.02 * ex.max()
+
+
+def test_adaptive_mesh_is_conforming_and_on_the_surface(adaptive_sharp):
+    scene, sol = adaptive_sharp
+    m = sol.mesh
+    P = m.ref_points
+    tri = m.vertex_point[m.element_vertices]
+    assert sol.stats["refinement_rounds"] > 3
+    for side in (0, 1):
+        sel = m.element_side == side
+        if not sel.any():
+            continue
+        e = np.concatenate([tri[sel][:, [0, 1]], tri[sel][:, [1, 2]], tri[sel][:, [2, 0]]])
+        key, counts = np.unique(np.sort(e, axis=1), axis=0, return_counts=True)
+        assert counts.max() <= 2
+        # edges used once lie on an input face's boundary
+        b = key[counts == 1]
+        a, c = P[b[:, 0]], P[b[:, 1]]
+        on_boundary = np.zeros(b.shape[0], bool)
+        for f in range(scene.n_faces):
+            q = scene.points[scene.face_vertices[scene.face_offsets[f]:scene.face_offsets[f + 1]]]
+            for i in range(len(q)):
+                s0, s1 = q[i], q[(i + 1) % len(q)]
+                d = s1 - s0
+                def dist(x):
+                    t = np.clip((x - s0) @ d / (d @ d), 0, 1)
+                    return np.linalg.norm(s0 + t[:, None] * d - x, axis=1)
+                on_boundary |= (dist(a) < 1e-12) & (dist(c) < 1e-12)
+        assert on_boundary.all()
+    # no T-junction: no used point lies inside an element edge (brute force)
+    used = np.unique(tri)
+    e = np.unique(np.sort(np.concatenate([tri[:, [0, 1]], tri[:, [1, 2]], tri[:, [2, 0]]]), axis=1), axis=0)
+    A, B = P[e[:, 0]], P[e[:, 1]]
+    D = B - A
+    for chunk in np.array_split(used, max(1, used.size // 200)):
+        X = P[chunk]
+        t = np.einsum("pk,ek->pe", X, D) - np.einsum("ek,ek->e", A, D)[None]
+        t = t / np.einsum("ek,ek->e", D, D)[None]
+        inner = (t > 1e-9) & (t < 1 - 1e-9)
+        proj = A[None] + t[..., None] * D[None]
+        close = np.linalg.norm(proj - X[:, None], axis=2) < 1e-10
+        assert not np.any(inner & close)
+    # total area per face preserved, every point on its face's plane
+    fa = np.bincount(m.element_face[m.element_side == 0], weights=m.element_area[m.element_side == 0],
+                     minlength=scene.n_faces)
+    t = scene.triangles
+    a_in = 0.5 * np.linalg.norm(np.cross(scene.points[t[:, 1]] - scene.points[t[:, 0]],
+                                         scene.points[t[:, 2]] - scene.points[t[:, 0]]), axis=1)
+    np.testing.assert_allclose(fa, np.bincount(scene.triangle_face, weights=a_in), rtol=1e-9)
+    for f in range(scene.n_faces):
+        q = scene.points[scene.face_vertices[scene.face_offsets[f]:scene.face_offsets[f + 1]]]
+        nrm = np.cross(q[1] - q[0], q[2] - q[0])
+        nrm /= np.linalg.norm(nrm)
+        pts = P[tri[m.element_face == f]].reshape(-1, 3)
+        assert np.all(np.abs((pts - q[0]) @ nrm) < 1e-12)
+
+
+def _parallel_rect_ff(a, b, c):
+    """Exact F between two directly opposed a x b rectangles at distance c (Howell, C-11)."""
+    X, Y = a / c, b / c
+    x1, y1 = math.sqrt(1 + X * X), math.sqrt(1 + Y * Y)
+    return 2 / (math.pi * X * Y) * (math.log(math.sqrt((1 + X * X) * (1 + Y * Y) / (1 + X * X + Y * Y)))
+                                    + X * y1 * math.atan(X / y1) + Y * x1 * math.atan(Y / x1)
+                                    - X * math.atan(X) - Y * math.atan(Y))
+
+
+def test_power_is_unchanged_by_refinement_without_shadows():
+    # a 1 x 1 emitter facing a 1 x 1 receiver (rho 0.5) 0.5 above: no occluder
+    pts = np.array(_square(0, 0, 0, 0.5, True) + _square(0, 0, 0.5, 0.5, False), float)
+    scene = scene_from_polygons(pts, [[0, 1, 2, 3], [4, 5, 6, 7]], reflectance=[[0] * 3, [0.5] * 3],
+                                emission=[[1 / math.pi] * 3, [0] * 3])
+    f12 = _parallel_rect_ff(1.0, 1.0, 0.5)
+    out = {}
+    for mode in ("uniform", "adaptive"):
+        sol = solve(scene, Settings(max_edge=0.25, subdivision=mode))
+        m = sol.mesh
+        assert sol.stats["emitted_power_w"] == pytest.approx(1.0 * LUMINANCE.sum(), rel=1e-12)
+        rec = m.element_face == 1
+        b = (sol.radiosity @ LUMINANCE)[m.element_vertices[rec]].mean(axis=1)
+        out[mode] = (float((b * m.element_area[rec]).sum()) / 0.5, m.n_vertices)
+    assert out["adaptive"][1] > out["uniform"][1]  # it did refine (by the gradient)
+    # the coarse uniform mesh loses power to linear interpolation only (concave
+    # radiosity); refinement brings the received power to the analytic value
+    assert out["uniform"][0] == pytest.approx(f12, rel=3e-2)
+    assert out["adaptive"][0] == pytest.approx(f12, rel=1e-3), out
+
+
+def test_new_vertices_replay_earlier_shots_exactly():
+    # two emitters: the brighter shoots first; vertices made in the second shot's
+    # refinement must hold the first shot's light exactly (lit by both: analytic)
+    scene = _sharp_scene(emitters=((0.0, 0.0, 1.0), (0.9, 0.0, 0.8)))
+    sol = solve(scene, Settings(max_edge=0.5, subdivision="adaptive"))
+    assert sol.stats["replayed_vertices"] > 0
+    m = sol.mesh
+    el = _receiver(sol, scene)
+    v = np.unique(m.element_vertices[el])
+    p = m.vertex_sample[v]
+    ex1 = _exact_one(p)
+    ex2 = exact_radiosity(p, e=0.2, b=0.25, zb=1.35, zr=1.5, rho=0.5, radiosity_emitter=0.8,
+                          emitter_centre=(0.9, 0.0))
+    # fully lit by both: outside both penumbrae (the second emitter's shadow spans
+    # x in [-1.05, 0.0] by geometry; keep a margin) 
+    s = 1.5 / 0.15
+    lit1 = np.abs(p[:, :2]).max(axis=1) > 0.3 + 1e-6
+    c2 = np.array([0.9, 0.0]) * (1 - s)
+    lo2, hi2 = c2 - 0.25 * s + 0.0, c2 + 0.25 * s
+    # a point is fully lit by emitter 2 iff the projected blocker misses it
+    cc = p[:, :2] * (1 - s)
+    lit2 = np.any((cc - 0.25 * s > np.array([1.1, 0.2])) | (cc + 0.25 * s < np.array([0.7, -0.2])), axis=1)
+    both = lit1 & lit2
+    assert both.sum() > 50
+    got = sol.radiosity[v] @ LUMINANCE
+    np.testing.assert_allclose(got[both], ex1[both] + ex2[both], rtol=1e-9)
+    del lo2, hi2
+
+
+def test_chin_feiner_and_area_driven_fragment_along_true_shadows():
+    # a vertical fin whose plane (x = 0.05) cuts the source: Chin-Feiner splits the
+    # source up front into two pieces, the area-driven traversal forks instead
+    fin = [(0.05, -0.1, 0.6), (0.05, 0.1, 0.6), (0.05, 0.1, 0.9), (0.05, -0.1, 0.9)]
+    scene = _sharp_scene(extra=(fin,))
+    src = np.array(_square(0, 0, 0, 0.2, True), float)
+    S = _sample_source(src, 10)
+    T = scene.triangles[scene.face_emission[scene.triangle_face, 0] == 0]
+    res = {}
+    for method in ("chin_feiner", "area_driven"):
+        r = shadow_fragments(scene, method, return_fragments=True)
+        res[method] = r
+        frags = r["fragments"]
+        rng = np.random.default_rng(0)
+        for poly, cls in frags[:: max(1, len(frags) // 30)]:
+            c = poly.mean(axis=0)
+            n = np.cross(poly[1] - poly[0], poly[2] - poly[0])
+            if np.any((S - c) @ n <= 0):
+                continue
+            frac = np.mean([naive_occluded(scene.points, T, s, c - s, 1e-9, 1 - 1e-9) for s in S])
+            if cls == LIT:
+                assert frac == 0.0
+            elif cls == UMBRA:
+                assert frac == 1.0
+        del rng
+    assert res["chin_feiner"]["source_pieces"] == 2 and res["area_driven"]["source_pieces"] == 1
+    assert res["area_driven"]["forks"] >= 1
+    assert res["chin_feiner"]["output_polygons"] >= res["area_driven"]["output_polygons"]
+
+
+@pytest.mark.slow
+def test_uniform_mesh_needs_ten_times_more_vertices(adaptive_sharp):
+    scene, sol = adaptive_sharp
+    err_a, nv_a = _l1(sol, scene, _exact_one)
+    # the bisection levels around 0.1 %: 16,641 receiver vertices miss it, 33,025 reach it
+    e1, n1 = _l1(solve(scene, Settings(max_edge=0.0354)), scene, _exact_one)
+    e2, n2 = _l1(solve(scene, Settings(max_edge=0.025)), scene, _exact_one)
+    assert e1 > 1e-3 and e2 < 1e-3
+    assert err_a < 1e-3 and n2 >= 10 * nv_a
