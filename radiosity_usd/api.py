@@ -111,6 +111,12 @@ def _plain(d: dict) -> dict:
     return out
 
 
+def settings_sha256(settings: Settings) -> str:
+    """The hash a bake records for its resolved settings (``customLayerData`` ``settings_sha256``):
+    SHA-256 of the settings as sorted JSON, as they are written."""
+    return hashlib.sha256(json.dumps(_plain(asdict(settings)), sort_keys=True).encode()).hexdigest()
+
+
 def resolve_bake_settings(input_path: str, overrides: dict | None = None) -> tuple[Settings, dict, str | None]:
     """Settings from the stage's ``RadiositySettings`` prim, overridden by ``overrides``
     (``None`` values = not given); returns (Settings, every resolved key, settings prim path)."""
@@ -244,7 +250,7 @@ def bake(
             "layer_paths": [d["path"] for d in layers],
             "layer_sha256": [d["sha256"] for d in layers],
         },
-        "settings_sha256": hashlib.sha256(json.dumps(settings_dict, sort_keys=True).encode()).hexdigest(),
+        "settings_sha256": settings_sha256(solution.settings),
         "display": {
             "exposure": exposure,
             "rule": f"displayColor = clip(exposure * radiance, 0, 1); exposure puts the "

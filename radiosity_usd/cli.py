@@ -17,9 +17,13 @@ from . import __version__
 from .errors import RadiosityError
 
 
-from . import cli_check, cli_compare, cli_diagnose, cli_render  # noqa: E402  (parsers; work imported lazily)
+from . import cli_chart, cli_check, cli_compare, cli_diagnose, cli_render  # noqa: E402  (parsers; work imported lazily)
 
-_SUBCOMMANDS = {"check": cli_check, "render": cli_render, "compare": cli_compare, "diagnose": cli_diagnose}
+_SUBCOMMANDS = {"check": cli_check, "render": cli_render, "compare": cli_compare, "diagnose": cli_diagnose,
+                "chart": cli_chart}
+from . import cli_batch  # noqa: E402
+
+_SUBCOMMANDS["batch"] = cli_batch
 
 
 def _positive(text: str) -> float:
@@ -39,6 +43,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--flatten", action="store_true", default=None, help="write one standalone flattened stage")
     # setting flags default to None: a RadiositySettings prim on the stage sets what is
     # not given here; the defaults named in the help apply when neither says
+    b.add_argument("--method", choices=("hybrid", "hemicube", "wallace"),
+                   help="whole-solver method: the thesis' hybrid (analytic form factors, BSP rays), Cohen & "
+                        "Greenberg's hemicube, or Wallace's ray-traced disks (default hybrid)")
+    b.add_argument("--subdivision", choices=("uniform", "adaptive"),
+                   help="receiver mesh: uniform (every edge <= max edge) or adaptive (max edge is the coarse "
+                        "start, refined along shadow boundaries and radiosity gradients; default uniform)")
     b.add_argument("--max-edge", type=_positive, help="longest element edge in metres (default: scene diagonal / 32)")
     b.add_argument("--tolerance", type=_positive, help="stop when unshot power < this fraction of emitted (default 1e-3)")
     b.add_argument("--max-shots", type=int, help="upper bound on shots (default 100000)")
@@ -72,13 +82,15 @@ def _cmd_bake(args) -> int:
 
     overrides = {
         key: getattr(args, key)
-        for key in ("max_edge", "tolerance", "max_shots", "max_subsource_power", "max_subsource_edge",
-                    "near_distance", "crease_angle", "area_threshold", "visibility", "hemicube_resolution")
+        for key in ("method", "max_edge", "tolerance", "max_shots", "max_subsource_power", "max_subsource_edge",
+                    "near_distance", "crease_angle", "area_threshold", "visibility", "hemicube_resolution",
+                    "subdivision")
     }
-    progress = None
-    if args.verbose:
-        def progress(shot, residual):
-            print(f"shot {shot}: residual {residual:.3e}", file=sys.stderr)
+    from .progress import bake_progress, closing_after
+
+    # a bar on a terminal, per-shot lines with --verbose, nothing otherwise (radiosity_usd/progress.py)
+    progress = bake_progress(args.input, overrides, verbose=args.verbose, quiet=args.quiet or args.json)
+    bake = closing_after(bake, progress)
 
     result = bake(
         args.input,

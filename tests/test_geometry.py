@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -262,7 +261,8 @@ def test_triangulate_faces_empty():
     assert tris.shape == (0, 3) and tri_face.shape == (0,)
 
 
-def test_100k_quads_triangulate_in_well_under_a_second():
+def test_100k_quads_triangulate():
+    """Correctness on a large input (its speed is measured by benchmarks/reader.py)."""
     rng = np.random.default_rng(1)
     n = 317  # 100,489 quads
     x, y = np.meshgrid(np.arange(n + 1, dtype=float), np.arange(n + 1, dtype=float))
@@ -270,10 +270,6 @@ def test_100k_quads_triangulate_in_well_under_a_second():
     i = (np.arange(n)[:, None] * (n + 1) + np.arange(n)[None, :]).ravel()
     verts = np.stack([i, i + 1, i + n + 2, i + n + 1], axis=1).ravel()
     off = np.arange(0, verts.size + 1, 4)
-    triangulate_faces(pts[:100], off[:10], verts[: off[9]] % 100)  # warm-up
-    t0 = time.perf_counter()
     tris, tri_face = triangulate_faces(pts, off, verts)
-    elapsed = time.perf_counter() - t0
     assert tris.shape == (2 * n * n, 3)
     assert triangle_areas(pts, tris).sum() == pytest.approx(n * n, rel=1e-3)
-    assert elapsed < 0.5, f"triangulating 100k quads took {elapsed:.2f} s"

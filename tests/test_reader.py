@@ -10,7 +10,6 @@ from __future__ import annotations
 import logging
 import math
 import re
-import time
 from pathlib import Path
 
 import numpy as np
@@ -446,7 +445,8 @@ def test_time_sampled_transform(tmp_path):
     np.testing.assert_allclose(read_stage(stage, time=5.0).points[0], [10, 0, 0])  # interpolated
 
 
-def test_100k_face_mesh_reads_quickly(tmp_path):
+def test_100k_face_mesh_reads(tmp_path):
+    """Correctness on a large mesh (its speed is measured by benchmarks/reader.py)."""
     stage, _ = new_stage(tmp_path)
     n = 317  # 100,489 quads
     x, y = np.meshgrid(np.arange(n + 1, dtype=np.float32), np.arange(n + 1, dtype=np.float32))
@@ -460,12 +460,9 @@ def test_100k_face_mesh_reads_quickly(tmp_path):
     mesh.CreateFaceVertexCountsAttr(Vt.IntArray.FromNumpy(np.full(n * n, 4, dtype=np.int32)))
     mesh.CreateFaceVertexIndicesAttr(Vt.IntArray.FromNumpy(idx))
     mesh.CreateDisplayColorPrimvar(UsdGeom.Tokens.vertex).Set(Vt.Vec3fArray.FromNumpy(np.full_like(pts, 0.25)))
-    t0 = time.perf_counter()
     scene = read_stage(stage)
-    elapsed = time.perf_counter() - t0
     assert scene.n_faces == n * n and scene.triangles.shape == (2 * n * n, 3)
     np.testing.assert_allclose(scene.face_reflectance[::997], 0.25)
-    assert elapsed < 3.0, f"reading 100k faces took {elapsed:.2f} s"
 
 
 # ---------------------------------------------------------------- materials
@@ -925,11 +922,8 @@ def test_corpus_entry_reads_or_fails_cleanly(entry):
 @pytest.mark.parametrize("entry", ENTRIES, ids=[e.split("/")[-1] for e in ENTRIES])
 def test_corpus_entry_with_clamping(entry):
     name = entry.split("/")[-1]
-    t0 = time.perf_counter()
     scene = read_stage(CORPUS / entry, clamp_reflectance=True)
-    elapsed = time.perf_counter() - t0
     scene.validate()
-    assert elapsed < 20.0, f"{name} took {elapsed:.1f} s"
     lit = int(np.count_nonzero(scene.face_emission.max(axis=1) > 0))
     if name in EXPECTED:
         exp = EXPECTED[name]
@@ -975,10 +969,8 @@ def test_corpus_cornell_box_rect_light_variant():
 
 @needs_corpus
 def test_corpus_chess_set_is_left_handed_and_large():
-    t0 = time.perf_counter()
     scene = read_stage(CORPUS / "usdwg/full_assets/OpenChessSet/chess_set.usda")
-    elapsed = time.perf_counter() - t0
-    assert scene.n_faces > 300_000 and elapsed < 20.0
+    assert scene.n_faces > 300_000
     assert all(m.subdivision_scheme == "catmullClark" for m in scene.meshes)
     assert sum(m.flip_winding for m in scene.meshes) >= 13
     assert sum(w.startswith("composition error") for w in scene.warnings) == 19

@@ -20,7 +20,6 @@ from pxr import Usd
 
 import radiosity_usd.io  # noqa: F401  (registers the schemas)
 from radiosity_usd.errors import SceneError, SchemaError
-from radiosity_usd.formfactors import FORM_FACTOR_METHODS
 from radiosity_usd.io.schema_registry import SCHEMA_DIR, is_registered, register
 from radiosity_usd.io.usd_reader import read_stage
 from radiosity_usd.io.usd_settings import (
@@ -31,13 +30,13 @@ from radiosity_usd.io.usd_settings import (
     settings_defaults,
 )
 from radiosity_usd.scene import FACE_KIND_LIGHT, FACE_KIND_OCCLUDER, FACE_KIND_SURFACE, scene_from_polygons
-from radiosity_usd.solver import VISIBILITY_METHODS, Settings
+from radiosity_usd.solver import SOLVER_METHODS, VISIBILITY_METHODS, Settings
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA_SOURCE = ROOT / "schemas" / "schema.usda"
 
 #: settings keys that are not (yet) fields of solver.Settings
-EXTRA_KEYS = {"method", "form_factor_threshold", "flatten"}
+EXTRA_KEYS = {"form_factor_threshold", "flatten"}
 
 
 def run_gen_schema(source: Path, out_dir: Path, *, validate: bool) -> subprocess.CompletedProcess:
@@ -95,13 +94,13 @@ def test_schema_attributes_mirror_solver_settings_and_their_defaults():
     defaults = settings_defaults()
     for name, default in fields.items():
         assert defaults[name] == default, name  # None: no schema fallback, derived from the scene
-    assert defaults["method"] == "analytic"
+    assert defaults["method"] == "hybrid"
     assert defaults["area_threshold"] is None and defaults["form_factor_threshold"] is None
     assert defaults["flatten"] is False
 
 
 def test_token_settings_list_the_solver_choices():
-    assert set(allowed_tokens("method")) == set(FORM_FACTOR_METHODS)
+    assert allowed_tokens("method") == SOLVER_METHODS
     assert allowed_tokens("visibility") == VISIBILITY_METHODS
 
 
@@ -258,7 +257,7 @@ def test_resolve_with_nothing_gives_the_solver_defaults():
     "overrides, needle",
     [
         ({"tolerance": -1e-3}, "override tolerance must be in (0, 1)"),
-        ({"method": "radiance"}, "override method must be one of analytic, hemicube, wallace, wong_disk"),
+        ({"method": "radiance"}, "override method must be one of hybrid, hemicube, wallace"),
         ({"hemicube_resolution": 7.5}, "override hemicube_resolution must be an integer"),
         ({"max_shots": True}, "override max_shots must be an integer"),
         ({"hemicube_visible_radius": -2}, "override hemicube_visible_radius must be an integer in [-1, 4]"),

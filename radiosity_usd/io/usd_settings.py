@@ -13,7 +13,7 @@ Keys (the snake_case of the schema's camelCase attribute names, see
 :data:`SETTINGS_ATTRIBUTES`): ``method``, ``tolerance``, ``max_shots``,
 ``max_edge``, ``max_subsource_power``, ``max_subsource_edge``,
 ``near_distance``, ``crease_angle``, ``ray_epsilon``, ``bsp_seed``,
-``visibility``, ``hemicube_resolution``, ``hemicube_visible_radius``,
+``visibility``, ``subdivision``, ``hemicube_resolution``, ``hemicube_visible_radius``,
 ``area_threshold``, ``form_factor_threshold`` and ``flatten``.  Units are the
 solver's: lengths in metres, areas in square metres (whatever the stage's
 ``metersPerUnit``), angles in degrees.  ``None`` means "derive from the scene"
@@ -206,7 +206,7 @@ def check_setting(key: str, value, where: str):
     if key not in _ATTRIBUTE_OF:
         raise SchemaError(f"{where}: unknown setting {key!r} (known: {', '.join(sorted(_ATTRIBUTE_OF))})")
 
-    if key in ("method", "visibility"):
+    if key in ("method", "visibility", "subdivision"):
         tokens = allowed_tokens(key)
         if not isinstance(value, str) or str(value) not in tokens:
             raise bad(f"one of {', '.join(tokens)}")
