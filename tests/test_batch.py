@@ -302,11 +302,12 @@ def test_a_job_that_always_kills_its_worker_is_reported_failed(tmp_path):
 inputs = ["in/cornell_box.usda", "in/parallel_squares.usda"]
 output = "out/{{stem}}.usda"
 [settings]
-maxEdge = 0.05
+maxEdge = 0.012
 [[override]]
 match = "parallel_squares.usda"
 settings = {{ maxEdge = {COARSE} }}
 """)
+    # the Cornell box at 1.2 cm takes many seconds, so the kill 0.3 s after each start always lands mid-job
     kills = []
 
     def on_event(ev):  # every attempt at the Cornell box dies with its worker
