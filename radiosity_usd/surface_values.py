@@ -27,30 +27,32 @@ class SurfaceLocation:
     corners: np.ndarray  # (n, 3) int64 face-corner indices (into Scene.face_vertices) of that triangle
 
 
-def _face_triangles(scene: Scene):
-    F = scene.n_faces
-    order = np.argsort(scene.triangle_face, kind="stable").astype(np.int64)
+def locate_in_mesh(points, face_offsets, face_vertices, triangles, triangle_face,
+                   positions: np.ndarray, faces: np.ndarray) -> SurfaceLocation:
+    """Locate points on the given faces of a polygon mesh (CSR faces, their triangulation)."""
+    positions = np.ascontiguousarray(positions, np.float64).reshape(-1, 3)
+    faces = np.ascontiguousarray(faces, np.int64).ravel()
+    triangles = np.asarray(triangles, np.int64)
+    triangle_face = np.asarray(triangle_face, np.int64)
+    F = len(face_offsets) - 1
+    order = np.argsort(triangle_face, kind="stable").astype(np.int64)
     start = np.zeros(F + 1, np.int64)
-    np.cumsum(np.bincount(scene.triangle_face, minlength=F), out=start[1:])
-    return start, order
+    np.cumsum(np.bincount(triangle_face, minlength=F), out=start[1:])
+    n = positions.shape[0]
+    tri = np.empty(n, np.int64)
+    bary = np.empty((n, 3), np.float64)
+    if n:
+        locate(np.asarray(points, np.float64), triangles, start, order, positions, faces, tri, bary)
+    tri_corner = triangle_corners(np.asarray(face_offsets, np.int64), np.asarray(face_vertices, np.int64),
+                                  triangles, triangle_face)
+    corners = np.where(tri[:, None] >= 0, tri_corner[np.maximum(tri, 0)], -1) if n else np.zeros((0, 3), np.int64)
+    return SurfaceLocation(tri, bary, corners)
 
 
 def locate_on_faces(scene: Scene, positions: np.ndarray, faces: np.ndarray) -> SurfaceLocation:
     """Locate world points (metres) on the given faces of ``scene``."""
-    positions = np.ascontiguousarray(positions, np.float64).reshape(-1, 3)
-    faces = np.ascontiguousarray(faces, np.int64).ravel()
-    n = positions.shape[0]
-    start, order = _face_triangles(scene)
-    tri = np.empty(n, np.int64)
-    bary = np.empty((n, 3), np.float64)
-    if n:
-        locate(scene.points, scene.triangles.astype(np.int64), start, order, positions, faces, tri, bary)
-    tri_corner = triangle_corners(
-        scene.face_offsets.astype(np.int64), scene.face_vertices.astype(np.int64),
-        scene.triangles.astype(np.int64), scene.triangle_face.astype(np.int64),
-    )
-    corners = np.where(tri[:, None] >= 0, tri_corner[np.maximum(tri, 0)], -1) if n else np.zeros((0, 3), np.int64)
-    return SurfaceLocation(tri, bary, corners)
+    return locate_in_mesh(scene.points, scene.face_offsets, scene.face_vertices, scene.triangles,
+                          scene.triangle_face, positions, faces)
 
 
 def interpolate_corner_values(loc: SurfaceLocation, corner_values: np.ndarray) -> np.ndarray:

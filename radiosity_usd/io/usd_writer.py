@@ -500,7 +500,7 @@ def _carry_surface_values(spec, prim, bake, face_parent, points, indices, time_c
     at every new face corner and written ``faceVarying``.  Normals are
     renormalised.  Returns the names authored (their ``:indices`` get blocked)."""
     from ..geometry import triangulate_faces
-    from ..kernels.surface import locate, triangle_corners
+    from ..surface_values import interpolate_corner_values, locate_in_mesh
 
     mesh = UsdGeom.Mesh(prim)
     tc = Usd.TimeCode.Default() if time_code is None else Usd.TimeCode(time_code)
@@ -533,17 +533,11 @@ def _carry_surface_values(spec, prim, bake, face_parent, points, indices, time_c
     np.cumsum(old_counts, out=offsets[1:])
     tris, tri_face = triangulate_faces(old_pts, offsets, old_indices)
     F = old_counts.size
-    order = np.argsort(tri_face, kind="stable").astype(np.int64)
-    start = np.zeros(F + 1, np.int64)
-    np.cumsum(np.bincount(tri_face, minlength=F), out=start[1:])
-    corner_face = np.repeat(face_parent.astype(np.int64), 3)
-    corner_pos = np.ascontiguousarray(points[indices], np.float64)
-    tri = np.empty(corner_pos.shape[0], np.int64)
-    bary = np.empty((corner_pos.shape[0], 3))
-    locate(old_pts, tris.astype(np.int64), start, order, corner_pos, corner_face, tri, bary)
-    if np.any(tri < 0):
+    # every new face corner located in its parent face (the parent of a corner of new face j is face_parent[j])
+    loc = locate_in_mesh(old_pts, offsets, old_indices, tris, tri_face, points[indices],
+                         np.repeat(face_parent.astype(np.int64), 3))
+    if np.any(loc.triangle < 0):
         return set()
-    corners = triangle_corners(offsets, old_indices, tris.astype(np.int64), tri_face.astype(np.int64))[tri]
 
     carried = set()
     for name, attr, interp, element_size, pv in candidates:
@@ -572,8 +566,7 @@ def _carry_surface_values(spec, prim, bake, face_parent, points, indices, time_c
                 if n_items != old_pts.shape[0]:
                     continue
                 corner_values = flat[old_indices]
-            new = (bary[:, 0:1] * corner_values[corners[:, 0]] + bary[:, 1:2] * corner_values[corners[:, 1]]
-                   + bary[:, 2:3] * corner_values[corners[:, 2]])
+            new = interpolate_corner_values(loc, corner_values)
             new_interp = UsdGeom.Tokens.faceVarying
         if str(type_name.role) == "Normal" and new.shape[1] == 3:
             length = np.linalg.norm(new, axis=1, keepdims=True)
