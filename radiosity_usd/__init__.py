@@ -9,7 +9,16 @@ Python entry point::
 __version__ = "0.1.0"
 
 from .errors import OutputError, RadiosityError, SceneError, SchemaError, SolverError  # noqa: E402
-from .solver import Settings  # noqa: E402
+
+
+def __getattr__(name):
+    # Settings lives with the numba solver; importing it lazily keeps
+    # ``import radiosity_usd`` (and the CLI's start before its signal guard) light.
+    if name == "Settings":
+        from .solver import Settings
+
+        return Settings
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
 
 
 def bake(*args, **kwargs):

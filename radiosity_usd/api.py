@@ -11,7 +11,7 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from . import __version__
+from . import __version__, interrupts
 from .budget import check_memory
 from .errors import OutputError, SceneError, SchemaError
 from .scene import Scene
@@ -151,6 +151,17 @@ def parse_frames(text: str) -> list[float]:
 MAX_FRAMES = 10_000
 
 
+def _checking(progress):
+    """``progress`` with a check for a swallowed Ctrl-C first (radiosity_usd/interrupts.py)."""
+
+    def call(shot, residual):
+        interrupts.check()
+        if progress is not None:
+            progress(shot, residual)
+
+    return call
+
+
 def bake(
     input_path: str,
     output_path: str,
@@ -208,6 +219,7 @@ def bake(
     for t in (frames if frames is not None else [time_code]):
         t_frame = time.perf_counter()
         scene = read_stage(input_path, time=t, clamp_reflectance=clamp_reflectance)
+        interrupts.check()
         t_read = time.perf_counter()
         where = "" if frames is None else f" at time {t:g}"
         if not scene.meshes:
@@ -220,7 +232,8 @@ def bake(
         observer = None
         if snapshots is not None:
             observer = _snapshot_writer(input_path, scene, settings, snapshots, snapshot_every, snapshot_layers)
-        solution = solve(scene, settings, progress=progress, observer=observer)
+        solution = solve(scene, settings, progress=_checking(progress), observer=observer)
+        interrupts.check()
         solution.stats["memory_estimate_bytes"] = memory["bytes"]
         t_solve = time.perf_counter()
         t_read_total += t_read - t_frame
@@ -273,6 +286,7 @@ def bake(
         record["frame_residuals"] = [float(f[4].get("residual", 0.0)) for f in solved]
         record["frame_vertices"] = [int(f[4].get("vertices", 0)) for f in solved]
     layer_data = {"radiosity_usd": _plain(record)}
+    interrupts.check()
     write_bake(input_path, output_path, per_frame if frames is not None else meshes,
                custom_layer_data=layer_data, flatten=flatten,
                color_space=scene.color_space, time_code=scene.time_code)

@@ -13,17 +13,17 @@ import json
 import logging
 import sys
 
-from . import __version__
+from . import __version__, interrupts
 from .errors import RadiosityError
 
 
-from . import cli_chart, cli_check, cli_compare, cli_diagnose, cli_render  # noqa: E402  (parsers; work imported lazily)
+def _subcommands() -> dict:
+    """The subcommand modules (parser plus ``run``), imported when first needed so
+    that importing this module stays light (see :mod:`radiosity_usd.interrupts`)."""
+    from . import cli_batch, cli_chart, cli_check, cli_compare, cli_diagnose, cli_render
 
-_SUBCOMMANDS = {"check": cli_check, "render": cli_render, "compare": cli_compare, "diagnose": cli_diagnose,
-                "chart": cli_chart}
-from . import cli_batch  # noqa: E402
-
-_SUBCOMMANDS["batch"] = cli_batch
+    return {"check": cli_check, "render": cli_render, "compare": cli_compare, "diagnose": cli_diagnose,
+            "chart": cli_chart, "batch": cli_batch}
 
 
 def _positive(text: str) -> float:
@@ -72,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--json", action="store_true", help="print the summary as JSON")
     b.add_argument("-q", "--quiet", action="store_true", help="print nothing but errors")
     b.add_argument("-v", "--verbose", action="store_true", help="print warnings and per-shot progress")
-    for module in _SUBCOMMANDS.values():
+    for module in _subcommands().values():
         module.add_parser(sub)
     return p
 
@@ -122,38 +122,26 @@ def _cmd_bake(args) -> int:
     return 0
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM, raised like Ctrl-C so that every ``finally`` and the atomic writer's
-    clean-up run: the output is then either absent or complete, never partial."""
-
-
-def _on_sigterm(signum, frame):
-    raise Terminated()
-
-
 def main(argv=None) -> int:
-    import signal
-    import threading
-
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=logging.WARNING if getattr(args, "verbose", False) else logging.ERROR,
-                        format="%(levelname)s: %(message)s")
-    previous = None
-    if threading.current_thread() is threading.main_thread():
-        previous = signal.signal(signal.SIGTERM, _on_sigterm)
     try:
-        if args.command == "bake":
-            return _cmd_bake(args)
-        return _SUBCOMMANDS[args.command].run(args)
+        with interrupts.raising():
+            with interrupts.held():
+                parser = build_parser()
+            args = parser.parse_args(argv)
+            logging.basicConfig(level=logging.WARNING if getattr(args, "verbose", False) else logging.ERROR,
+                                format="%(levelname)s: %(message)s")
+            with interrupts.held():
+                interrupts.load_heavy_modules()
+            if args.command == "bake":
+                return _cmd_bake(args)
+            return _subcommands()[args.command].run(args)
     except RadiosityError as e:
         print(f"radiosity-usd: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt as e:
-        print("radiosity-usd: interrupted" + (" (SIGTERM)" if isinstance(e, Terminated) else ""), file=sys.stderr)
-        return 143 if isinstance(e, Terminated) else 130
-    finally:
-        if previous is not None:
-            signal.signal(signal.SIGTERM, previous)
+        terminated = isinstance(e, interrupts.Terminated)
+        print("radiosity-usd: interrupted" + (" (SIGTERM)" if terminated else ""), file=sys.stderr)
+        return 143 if terminated else 130
 
 
 if __name__ == "__main__":  # pragma: no cover

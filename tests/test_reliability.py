@@ -170,6 +170,48 @@ def test_an_interrupted_bake_leaves_no_partial_output(tmp_path, sig):
     assert seen["absent"] >= 1, seen  # the signal did land during the bake
 
 
+def test_a_signal_during_start_up_is_raised_once_the_imports_are_done():
+    """Within ``held`` a signal is recorded, not raised (an interrupt inside pxr's
+    C++ module loader leaves pxr half initialised), and raised when the block ends."""
+    from radiosity_usd import interrupts
+
+    reached_end = False
+    with pytest.raises(interrupts.Terminated):
+        with interrupts.held():
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)
+            reached_end = True
+    assert reached_end
+    with pytest.raises(KeyboardInterrupt) as info:
+        with interrupts.held():
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+    assert not isinstance(info.value, interrupts.Terminated)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+
+
+def test_ctrl_c_at_any_moment_of_start_up_stops_the_bake(tmp_path):
+    """Ctrl-C at any moment of start-up (imports of numpy, numba, pxr; numba cache
+    loading) and of the early bake stops it with the interrupt's code: never a
+    swallowed interrupt (a bake that goes on to exit 0) nor a traceback from a
+    half-loaded pxr. Without the guard of radiosity_usd/interrupts.py both happen
+    at some of these moments."""
+    out = tmp_path / "full.usda"
+    t0 = time.perf_counter()
+    subprocess.run(_bake_cmd(out), check=True, cwd=ROOT, capture_output=True)
+    full = time.perf_counter() - t0
+    for k, frac in enumerate(np.linspace(0.03, 0.7, 14)):
+        target = tmp_path / f"cut{k}.usda"
+        proc = subprocess.Popen(_bake_cmd(target), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        time.sleep(frac * full)
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        text = err.decode(errors="replace")
+        assert proc.returncode in (130, -signal.SIGINT), (round(frac * full, 2), proc.returncode, text)
+        assert "TypeError" not in text and "Error loading lib" not in text, text
+        assert not target.exists()
+
+
 # ----------------------------------------------------------------------------- fuzzing the reader
 FUZZ_CHILD = r"""
 import json, random, re, sys, traceback
