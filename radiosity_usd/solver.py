@@ -30,7 +30,8 @@ import numpy as np
 from .accel import BSPTree, build_bsp
 from .errors import SolverError
 from .kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
-from .kernels.shoot import count_front, gather_to_elements, node_unshot, select_subsources, shoot, shoot_hemicubes
+from .kernels.shoot import (PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, count_front, flag_neighbours, gather_to_elements, node_unshot, refine_penumbrae,
+                            select_subsources, shoot, shoot_hemicubes)
 from .meshing import LUMINANCE, ReceiverMesh, build_receiver_mesh
 from .scene import FACE_KIND_LIGHT, Scene
 from .surface_values import apply_textures
@@ -69,6 +70,15 @@ class Settings:
     near_distance: float = 1.0
     """Normalised distance (distance / sqrt(area)) below which a subsource is split
     further for that receiver (thesis §3.4 ii uses 0.3 for the hemicube)."""
+    penumbra_tolerance: float = 0.0
+    """Where a vertex sees some of a shot's subsources and not others, a penumbra,
+    each subsource on the shadow's edge is tested at its centre and corners and
+    cut into four where they disagree, while a piece's form factor is above this
+    share of the vertex's unoccluded form factor from the shot (thesis §3.4:
+    subsources small where a shadow edge crosses them).  0 (default): one ray per
+    subsource.  0.002 puts the partial-blocking scenes of tests/test_methods.py
+    within 1 % (mean 0.05 to 0.12 %) at 15 to 30 times the rays on the furniture
+    room (docs/speed_accuracy.md)."""
     crease_angle: float = 20.0
     """Degrees; vertices are split where faces meet at a larger angle."""
     ray_epsilon: float | None = None
@@ -117,6 +127,8 @@ class Settings:
             raise SolverError(f"setting area_threshold must be a positive area in m^2, got {s.area_threshold!r}")
         if not (0 < s.tolerance < 1):
             raise SolverError(f"setting tolerance must lie in (0, 1), got {s.tolerance!r}")
+        if not (math.isfinite(s.penumbra_tolerance) and 0 <= s.penumbra_tolerance < 1):
+            raise SolverError(f"setting penumbra_tolerance must lie in [0, 1), got {s.penumbra_tolerance!r}")
         if s.subdivision not in SUBDIVISION_METHODS:
             raise SolverError(f"setting subdivision must be one of {', '.join(SUBDIVISION_METHODS)}, got {s.subdivision!r}")
         if s.method not in SOLVER_METHODS:
@@ -328,10 +340,13 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
         hc_frames = np.empty((batch, 3, 3))
         acc = np.zeros((V, 3))
         pretest_counts = np.zeros((V, 3), np.int64)
+        decided = np.zeros((V, 2), np.int64)
     unshot = mesh.element_emission.copy()
     received = np.zeros((V, 3))
     d_rad = np.zeros((V, 3))
     rays = np.zeros(V, np.int64)
+    mixed = np.zeros(V, np.int8)
+    n_penumbra = 0
     node_u = np.zeros((mesh.node_area.shape[0], 3))
     subs = np.empty(max(1, mesh.node_area.shape[0]), np.int32)
     lum = LUMINANCE.copy()
@@ -392,6 +407,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
         if use_hc:
             acc[:] = 0.0
             rays[:] = 0
+            decided[:] = 0
             for s0 in range(0, k, batch):
                 s1 = min(k, s0 + batch)
                 sel = subs[s0:s1]
@@ -411,8 +427,10 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
                     *packed,
                     hc_ids, hc_tri, hc_cz, hc_cf, hc_frames, R, vf_start, vf_stop, vf_faces,
                     settings.hemicube_visible_radius, HEMICUBE_INVISIBLE_RADIUS, acc, rays, pretest_counts,
+                    decided,
                 )
             np.multiply(mesh.vertex_reflectance, acc, out=d_rad)
+            np.logical_and(decided[:, 0] > 0, decided[:, 1] > 0, out=mixed, casting="unsafe")
             hc_count = pretest_counts.sum(axis=0)
             hc_shots += 1
         else:
@@ -422,8 +440,21 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
                 mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
                 subs, k, near2, settings.ray_epsilon,
                 *packed,
-                d_rad, rays,
+                d_rad, rays, mixed,
             )
+        if settings.penumbra_tolerance > 0:
+            # both modes flag the same vertices (equal visibility), so this keeps them equal
+            flag_neighbours(mesh.element_vertices, mixed)
+            refine_penumbrae(
+                vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
+                mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
+                mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
+                subs, k, near2, settings.ray_epsilon, float(settings.penumbra_tolerance), PENUMBRA_MAX_DEPTH,
+                PENUMBRA_BISECT, PENUMBRA_REACH,
+                *packed, lum, received,
+                mixed, d_rad, rays,
+            )
+            n_penumbra += int(np.count_nonzero(mixed))
         dt = time.perf_counter() - t0
         t_vis += dt
         if mode == "auto" and n_tests > 0:
@@ -447,7 +478,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     if not np.all(np.isfinite(received)) or np.any(received < 0):
         raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
     stats.update(shots=shots, rays=total_rays, subsources=total_subs, residual=residual,
-                 time_receive_s=t_vis)
+                 time_receive_s=t_vis, penumbra_vertex_shots=n_penumbra)
     if mode != "rays":
         stats.update(hemicube_shots=hc_shots, pretest_visible=int(hc_count[2]),
                      pretest_invisible=int(hc_count[1]), pretest_ambiguous=int(hc_count[0]),

@@ -341,7 +341,8 @@ PLACE_METHODS = {
 }
 #: also in the slow run that prints the table of docs/speed_accuracy.md
 PLACE_METHODS_SLOW = dict(PLACE_METHODS, **{"hemicube R=64": dict(method="hemicube", hemicube_resolution=64),
-                                             "wallace N=64": dict(method="wallace", disks=64)})
+                                             "wallace N=64": dict(method="wallace", disks=64),
+                                             "hybrid, penumbra 0.005": dict(method="hybrid", penumbra_tolerance=0.005)})
 
 
 #: element edge at the failure places (m)
@@ -403,7 +404,8 @@ def test_hybrid_default_is_exact_without_blocking(place_table, place):
 @pytest.mark.parametrize("place", ["partial blocking", "shifted blocking"])
 def test_hybrid_under_partial_blocking(place_table, place):
     # visibility is one ray per subsource: a subsource in the penumbra counts all or nothing.
-    # The 1 % of the issue is NOT met at the default subsource size (docs/speed_accuracy.md)
+    # The 1 % of the issue is NOT met by the default (penumbra_tolerance 0; with 0.005 it is,
+    # test_penumbra_refinement_meets_one_percent_under_partial_blocking; docs/speed_accuracy.md)
     mean, mx, _ = place_table[place, "hybrid"]
     assert mean < 0.06 and mx < 0.45
     # the hemicube pre-test at R = 16 changes nothing: it only decides pairs it is sure of
@@ -420,6 +422,76 @@ def test_hybrid_meets_one_percent_under_blocking_with_finer_subsources(tmp_path_
         errs.append((rel.mean(), rel.max()))
     assert errs[0][0] > errs[1][0] > errs[2][0]
     assert errs[2][0] < 0.01 and errs[2][1] < 0.02
+
+
+#: the penumbra refinement's setting that the docs quote for 1 % under partial blocking
+PENUMBRA_TOLERANCE = 0.005
+
+
+@pytest.mark.parametrize("shift", [0.0, 0.25], ids=["partial blocking", "shifted blocking"])
+def test_penumbra_refinement_meets_one_percent_under_partial_blocking(tmp_path_factory, shift):
+    # subsources on the shadow's edge cut where their visibility is partial (kernels/shoot.py
+    # refine_penumbrae): every receiving vertex within 1 % of the exact clipped answer
+    scene, blocker = place_blocker(tmp_path_factory, shift)
+    _, coarse = place_errors(scene, blocker, dict(method="hybrid"), PLACE_EDGE)
+    sol, rel = place_errors(scene, blocker, dict(method="hybrid", penumbra_tolerance=PENUMBRA_TOLERANCE), PLACE_EDGE)
+    assert rel.max() < 0.01 and rel.mean() < 0.002, (rel.mean(), rel.max())
+    assert coarse.max() > 0.1  # one ray per subsource is far off here, so the test can tell
+    assert sol.stats["penumbra_vertex_shots"] > 0
+    # the hemicube pre-test flags the same penumbra vertices, so the answer is the same
+    sol2, rel2 = place_errors(scene, blocker, dict(method="hybrid", penumbra_tolerance=PENUMBRA_TOLERANCE,
+                                                   visibility="hemicube+rays", hemicube_resolution=16), PLACE_EDGE)
+    np.testing.assert_array_equal(sol2.radiosity, sol.radiosity)
+
+
+def test_penumbra_form_factor_converges_to_brute_force_and_is_exact_when_unblocked():
+    # the kernel alone, on the §3.3 scene: a unit square source at z = 0, the square blocker
+    # at z = 0.25, a receiving point at z = 1 looking down; against a 1500 x 1500 midpoint
+    # quadrature of the point-to-area kernel with an exact segment/square test per sample
+    from radiosity_usd.accel import build_bsp
+    from radiosity_usd.kernels.shoot import penumbra_form_factor
+
+    blk = np.array([[-0.25, 0.25, 0.25], [0.25, 0.25, 0.25], [0.25, -0.25, 0.25], [-0.25, -0.25, 0.25]])
+    src = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0.0]])
+    far = blk + [0.0, 0.0, 5.0]  # the same square out of the way
+    p = np.array([0.09375, 0.28125, 1.0])
+    N = 1500
+    g = -0.5 + (np.arange(N) + 0.5) / N
+    X, Y = np.meshgrid(g, g)
+    q = np.stack([X.ravel(), Y.ravel(), np.zeros(N * N)], -1)
+    d = p - q
+    r2 = (d * d).sum(1)
+    kernel = d[:, 2] ** 2 / (np.pi * r2 * r2) / (N * N)
+    hit = q + ((0.25 - q[:, 2]) / d[:, 2])[:, None] * d
+    shadow = (np.abs(hit[:, 0]) < 0.25) & (np.abs(hit[:, 1]) < 0.25)
+    visible, unblocked = kernel[~shadow].sum(), kernel.sum()
+
+    def ff(square, f_cut):
+        packed = build_bsp(square, np.array([[0, 1, 2], [0, 2, 3]], np.int32)).packed()
+        total, rays = 0.0, 0
+        D = 8
+        for tri in (src[[0, 1, 2]], src[[0, 2, 3]]):
+            f, r = penumbra_form_factor(np.ascontiguousarray(tri), 8 * f_cut, f_cut, D, 6, *p, 0.0, 0.0, -1.0, 1e-9,
+                                        *packed, np.empty((3 * D + 2, 3, 3)), np.empty(3 * D + 2, np.int32),
+                                        np.empty((3 * D + 2, 3), np.int8), np.empty((4, 3)), np.empty((8, 3)))
+            total += f
+            rays += r
+        return total, rays
+
+    errors = []
+    for share in (0.01, 0.002, 0.0005):
+        f, rays = ff(blk, share * unblocked)
+        errors.append(abs(f / visible - 1))
+    assert errors[0] > errors[2] and errors[2] < 2e-3, errors
+    f, rays = ff(far, 0.002 * unblocked)
+    assert f == pytest.approx(unblocked, rel=1e-5)  # Baum's formula adds up over the pieces
+
+
+def test_penumbra_tolerance_is_validated():
+    scene, _ = PLACES["near (distance 0.1)"]()
+    for bad in (-0.1, 1.0, float("nan")):
+        with pytest.raises(SolverError, match="penumbra_tolerance"):
+            Settings(penumbra_tolerance=bad).resolved(scene)
 
 
 @pytest.mark.slow

@@ -12,7 +12,7 @@ Two steps, kept apart so the CLI can record where every value came from:
 Keys (the snake_case of the schema's camelCase attribute names, see
 :data:`SETTINGS_ATTRIBUTES`): ``method``, ``tolerance``, ``max_shots``,
 ``max_edge``, ``max_subsource_power``, ``max_subsource_edge``,
-``near_distance``, ``crease_angle``, ``ray_epsilon``, ``bsp_seed``,
+``near_distance``, ``penumbra_tolerance``, ``crease_angle``, ``ray_epsilon``, ``bsp_seed``,
 ``visibility``, ``subdivision``, ``hemicube_resolution``, ``hemicube_visible_radius``,
 ``area_threshold``, ``form_factor_threshold`` and ``flatten``.  Units are the
 solver's: lengths in metres, areas in square metres (whatever the stage's
@@ -252,4 +252,6 @@ def check_setting(key: str, value, where: str):
         raise bad("a positive area in square metres")
     if key == "near_distance" and not v > 0:
         raise bad("a positive normalised distance")
+    if key == "penumbra_tolerance" and not 0 <= v < 1:
+        raise bad("in [0, 1)")
     return v

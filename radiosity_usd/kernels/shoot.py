@@ -89,16 +89,43 @@ def select_subsources(roots, node_area, node_edge, node_unshot_, node_child_star
     return k
 
 
+@njit
+def receiver_test(n, px, py, pz, nx, ny, nz, node_pts, node_nrm, node_cen, node_area, node_child_count, near2,
+                  eps_len):
+    """What vertex p (unit normal n) does with subsource node ``n``: -1 nothing (p is
+    behind its emitting side, or it lies wholly below p's tangent plane); 1 split
+    it into its children for p (p is nearer than the normalised distance
+    sqrt(near2), thesis §3.4); 0 receive from it whole."""
+    dx, dy, dz = px - node_cen[n, 0], py - node_cen[n, 1], pz - node_cen[n, 2]
+    # the vertex must be in front of the subsource's emitting side
+    if node_nrm[n, 0] * dx + node_nrm[n, 1] * dy + node_nrm[n, 2] * dz <= eps_len:
+        return -1
+    # and the subsource must reach above the vertex's tangent plane
+    front = False
+    for k in range(3):
+        if (nx * (node_pts[n, k, 0] - px) + ny * (node_pts[n, k, 1] - py)
+                + nz * (node_pts[n, k, 2] - pz)) > 0.0:
+            front = True
+            break
+    if not front:
+        return -1
+    if node_child_count[n] > 0 and dx * dx + dy * dy + dz * dz < near2 * node_area[n]:
+        return 1
+    return 0
+
+
 @pjit
 def shoot(vpos, vnrm, vrho, vrecv,
           node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children, node_unshot_,
           subs, n_subs, near2, eps_len,
           b_plane, b_link, b_tris, b_data,
-          d_rad, rays):
+          d_rad, rays, mixed):
     """Radiosity received by every vertex from the subsources ``subs[:n_subs]``.
 
-    Writes ``d_rad[v]`` (W m^-2, reflectance applied) and ``rays[v]`` (visibility
-    rays cast) for every vertex; non-receivers get zero.  Every visibility test
+    Writes ``d_rad[v]`` (W m^-2, reflectance applied), ``rays[v]`` (visibility
+    rays cast) and ``mixed[v]`` (1 where some subsources are visible and some
+    blocked: a penumbra, for :func:`refine_penumbrae`) for every vertex;
+    non-receivers get zero.  Every visibility test
     is a ray (``Settings.visibility = "rays"``); :func:`shoot_hemicubes` is the
     same walk with the hemicube pre-test.  The BSP is in the packed layout
     (``BSPTree.packed()``).
@@ -109,6 +136,7 @@ def shoot(vpos, vnrm, vrho, vrecv,
         d_rad[v, 1] = 0.0
         d_rad[v, 2] = 0.0
         rays[v] = 0
+        mixed[v] = 0
         if not vrecv[v]:
             continue
         work = np.empty((MAX_POLY, 3))
@@ -120,6 +148,7 @@ def shoot(vpos, vnrm, vrho, vrecv,
         a1 = 0.0
         a2 = 0.0
         nr = 0
+        n_blocked = 0
         for si in range(n_subs):
             sp = 0
             stack[sp] = subs[si]
@@ -127,32 +156,24 @@ def shoot(vpos, vnrm, vrho, vrecv,
             while sp > 0:
                 sp -= 1
                 n = stack[sp]
-                cx, cy, cz = node_cen[n, 0], node_cen[n, 1], node_cen[n, 2]
-                dx, dy, dz = px - cx, py - cy, pz - cz
-                # the vertex must be in front of the subsource's emitting side
-                if node_nrm[n, 0] * dx + node_nrm[n, 1] * dy + node_nrm[n, 2] * dz <= eps_len:
+                act = receiver_test(n, px, py, pz, nx, ny, nz, node_pts, node_nrm, node_cen, node_area,
+                                    node_child_count, near2, eps_len)
+                if act < 0:
                     continue
-                # and the subsource must reach above the vertex's tangent plane
-                front = False
-                for k in range(3):
-                    if (nx * (node_pts[n, k, 0] - px) + ny * (node_pts[n, k, 1] - py)
-                            + nz * (node_pts[n, k, 2] - pz)) > 0.0:
-                        front = True
-                        break
-                if not front:
-                    continue
-                d2 = dx * dx + dy * dy + dz * dz
                 c = node_child_count[n]
-                if c > 0 and d2 < near2 * node_area[n] and sp + c <= STACK:
+                if act > 0 and sp + c <= STACK:
                     for j in range(c):
                         stack[sp] = node_children[node_child_start[n] + j]
                         sp += 1
                     continue
-                dist = math.sqrt(d2)
+                cx, cy, cz = node_cen[n, 0], node_cen[n, 1], node_cen[n, 2]
+                dx, dy, dz = px - cx, py - cy, pz - cz
+                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
                 m = eps_len / dist
                 nr += 1
                 if bsp_occluded_packed(cx, cy, cz, dx, dy, dz, m, 1.0 - m,
                                 b_plane, b_link, b_tris, b_data):
+                    n_blocked += 1
                     continue
                 # a copy, not a view: a view per pair costs an atomic
                 # reference count that all threads share
@@ -168,6 +189,8 @@ def shoot(vpos, vnrm, vrho, vrecv,
         d_rad[v, 1] = vrho[v, 1] * a1
         d_rad[v, 2] = vrho[v, 2] * a2
         rays[v] = nr
+        if 0 < n_blocked < nr:
+            mixed[v] = 1
 
 
 @pjit
@@ -176,13 +199,14 @@ def shoot_hemicubes(vpos, vnrm, vrecv,
                     node_unshot_, subs, s0, s1, near2, eps_len,
                     b_plane, b_link, b_tris, b_data,
                     hc_ids, hc_tri, hc_cz, hc_cf, hc_frames, hc_res, vf_start, vf_stop, vf_faces,
-                    vis_radius, inv_radius, acc, rays, pretest_counts):
+                    vis_radius, inv_radius, acc, rays, pretest_counts, decided):
     """What every vertex receives from the subsources ``subs[s0:s1]``, whose
     hemicubes are ``hc_*[si - s0]`` (``Settings.visibility = "hemicube+rays"``;
     buffers of :func:`radiosity_usd.kernels.hemicube.render_item_buffers`).
 
-    Adds to ``acc[v]`` (W m^-2 before reflectance), ``rays[v]`` and
-    ``pretest_counts[v]`` (pre-test answers: ambiguous, invisible, visible).
+    Adds to ``acc[v]`` (W m^-2 before reflectance), ``rays[v]``,
+    ``pretest_counts[v]`` (pre-test answers: ambiguous, invisible, visible) and
+    ``decided[v]`` (subsources found visible, blocked: both > 0 is a penumbra).
     Calling it for consecutive ranges of ``subs`` performs the same
     floating-point additions, in the same order, as :func:`shoot`, so equal
     visibility gives bit-identical results.
@@ -213,32 +237,27 @@ def shoot_hemicubes(vpos, vnrm, vrecv,
                 c0 = 0
                 c1 = 0
                 c2 = 0
+                n_vis = 0
+                n_blk = 0
                 sp = 0
                 stack[sp] = root
                 sp += 1
                 while sp > 0:
                     sp -= 1
                     n = stack[sp]
-                    cx, cy, cz = node_cen[n, 0], node_cen[n, 1], node_cen[n, 2]
-                    dx, dy, dz = px - cx, py - cy, pz - cz
-                    if node_nrm[n, 0] * dx + node_nrm[n, 1] * dy + node_nrm[n, 2] * dz <= eps_len:
+                    act = receiver_test(n, px, py, pz, nx, ny, nz, node_pts, node_nrm, node_cen, node_area,
+                                        node_child_count, near2, eps_len)
+                    if act < 0:
                         continue
-                    front = False
-                    for k in range(3):
-                        if (nx * (node_pts[n, k, 0] - px) + ny * (node_pts[n, k, 1] - py)
-                                + nz * (node_pts[n, k, 2] - pz)) > 0.0:
-                            front = True
-                            break
-                    if not front:
-                        continue
-                    d2 = dx * dx + dy * dy + dz * dz
                     c = node_child_count[n]
-                    if c > 0 and d2 < near2 * node_area[n] and sp + c <= STACK:
+                    if act > 0 and sp + c <= STACK:
                         for j in range(c):
                             stack[sp] = node_children[node_child_start[n] + j]
                             sp += 1
                         continue
-                    dist = math.sqrt(d2)
+                    cx, cy, cz = node_cen[n, 0], node_cen[n, 1], node_cen[n, 2]
+                    dx, dy, dz = px - cx, py - cy, pz - cz
+                    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
                     m = eps_len / dist
                     visible = HC_AMBIGUOUS
                     if n == root:
@@ -255,9 +274,12 @@ def shoot_hemicubes(vpos, vnrm, vrecv,
                         nr += 1
                         if bsp_occluded_packed(cx, cy, cz, dx, dy, dz, m, 1.0 - m,
                                                b_plane, b_link, b_tris, b_data):
+                            n_blk += 1
                             continue
                     elif visible == HC_INVISIBLE:
+                        n_blk += 1
                         continue
+                    n_vis += 1
                     for q in range(3):
                         poly[q, 0] = node_pts[n, q, 0]
                         poly[q, 1] = node_pts[n, q, 1]
@@ -273,6 +295,8 @@ def shoot_hemicubes(vpos, vnrm, vrecv,
                 pretest_counts[v, 0] += c0
                 pretest_counts[v, 1] += c1
                 pretest_counts[v, 2] += c2
+                decided[v, 0] += n_vis
+                decided[v, 1] += n_blk
 
 
 @njit
@@ -318,25 +342,407 @@ def pretest_and_rays(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area,
             continue
         px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
         n = root
+        if receiver_test(n, px, py, pz, vnrm[v, 0], vnrm[v, 1], vnrm[v, 2], node_pts, node_nrm, node_cen, node_area,
+                         node_child_count, near2, eps_len) != 0:
+            continue
         cx, cy, cz = node_cen[n, 0], node_cen[n, 1], node_cen[n, 2]
         dx, dy, dz = px - cx, py - cy, pz - cz
-        if node_nrm[n, 0] * dx + node_nrm[n, 1] * dy + node_nrm[n, 2] * dz <= eps_len:
-            continue
-        front = False
-        for k in range(3):
-            if (vnrm[v, 0] * (node_pts[n, k, 0] - px) + vnrm[v, 1] * (node_pts[n, k, 1] - py)
-                    + vnrm[v, 2] * (node_pts[n, k, 2] - pz)) > 0.0:
-                front = True
-                break
-        if not front:
-            continue
-        d2 = dx * dx + dy * dy + dz * dz
-        if node_child_count[n] > 0 and d2 < near2 * node_area[n]:
-            continue
-        m = eps_len / math.sqrt(d2)
+        m = eps_len / math.sqrt(dx * dx + dy * dy + dz * dz)
         pretest[v] = classify_vertex(0, hc_ids, hc_tri, hc_cz, hc_cf, hc_frames, cx, cy, cz, dx, dy, dz, m, 1.0 - m,
                                      hc_res, vf_start, vf_stop, vf_faces, v, vis_radius, inv_radius,
                                      b_data)
         occ = bsp_occluded_packed(cx, cy, cz, dx, dy, dz, m, 1.0 - m,
                            b_plane, b_link, b_tris, b_data)
         ray_visible[v] = 0 if occ else 1
+
+
+#: a leaf subsource is on a shadow's edge when a leaf of the other visibility has its
+#: centre within this many times the sum of their reaches (centroid to farthest corner):
+#: 1 would take only the leaves it touches, but an edge can cross a row of leaves
+#: between their centres
+PENUMBRA_REACH = 2.0
+
+#: a penumbra triangle whose form factor is above this many times the cut threshold
+#: is cut into four even when its seven samples agree: a shadow's corner can lie
+#: between them
+PENUMBRA_FORCE = 8.0
+
+#: a penumbra triangle whose samples agree with one straight shadow edge takes that
+#: edge's answer when its form factor is at most this many times the cut threshold
+#: (above, it is cut: a shadow's corner can hide between seven samples)
+PENUMBRA_LINE = 1.0
+
+#: deepest level a penumbra subsource is cut to (4^8 pieces at most)
+PENUMBRA_MAX_DEPTH = 8
+
+#: bisection steps that place a straight shadow edge on a penumbra triangle's edge (1/64 of it)
+PENUMBRA_BISECT = 6
+
+#: corner samples of a penumbra triangle sit this fraction of the way to its centroid,
+#: so that a ray from a corner does not graze geometry the source touches
+CORNER_INSET = 0.01
+
+
+@njit
+def _segment_visible(qx, qy, qz, px, py, pz, eps_len, b_plane, b_link, b_tris, b_data):
+    """Whether the segment from source point q to vertex p is unblocked (margins eps_len at both ends)."""
+    dx, dy, dz = px - qx, py - qy, pz - qz
+    dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if dist <= 2.0 * eps_len:
+        return True
+    m = eps_len / dist
+    return not bsp_occluded_packed(qx, qy, qz, dx, dy, dz, m, 1.0 - m, b_plane, b_link, b_tris, b_data)
+
+
+@njit
+def _inset_visible(qx, qy, qz, gx, gy, gz, px, py, pz, eps_len, b_plane, b_link, b_tris, b_data):
+    """Visibility of vertex p from source point q moved CORNER_INSET of the way to g."""
+    t = CORNER_INSET
+    return _segment_visible(qx + t * (gx - qx), qy + t * (gy - qy), qz + t * (gz - qz), px, py, pz, eps_len,
+                            b_plane, b_link, b_tris, b_data)
+
+
+@njit
+def _edge_crossing(o, i, g, vis_o, bisect, px, py, pz, eps_len, b_plane, b_link, b_tris, b_data):
+    """Where the visibility changes along the (inset) edge from corner o to corner i,
+    as a parameter in [0, 1], by ``bisect`` bisection steps."""
+    lo = 0.0
+    hi = 1.0
+    for _ in range(bisect):
+        t = 0.5 * (lo + hi)
+        qx = o[0] + t * (i[0] - o[0])
+        qy = o[1] + t * (i[1] - o[1])
+        qz = o[2] + t * (i[2] - o[2])
+        if _inset_visible(qx, qy, qz, g[0], g[1], g[2], px, py, pz, eps_len, b_plane, b_link, b_tris, b_data) == vis_o:
+            lo = t
+        else:
+            hi = t
+    return 0.5 * (lo + hi)
+
+
+@njit
+def _side(x1, x2, q, nrm):
+    """Which side of the line x1 -> x2 (in the plane of normal ``nrm``) point q is on."""
+    ex, ey, ez = x2[0] - x1[0], x2[1] - x1[1], x2[2] - x1[2]
+    qx, qy, qz = q[0] - x1[0], q[1] - x1[1], q[2] - x1[2]
+    cx = ey * qz - ez * qy
+    cy = ez * qx - ex * qz
+    cz = ex * qy - ey * qx
+    return cx * nrm[0] + cy * nrm[1] + cz * nrm[2] > 0.0
+
+
+#: the sample indices (centroid 0, corners 1..3, edge midpoints 4..6) of each quarter's corners
+_QUARTERS = np.array([[1, 4, 6], [4, 2, 5], [6, 5, 3], [4, 5, 6]], np.int64)
+
+
+@njit
+def _push_quarters(smp, svis, level, tstack, tlevel, tvis, sp):
+    """Push the four quarters of a triangle (three corners and the middle one),
+    from its samples ``smp`` (centroid, corners 0..2, midpoints of edges 01, 12,
+    20) with their visibilities ``svis`` (-1 not sampled), which become the
+    quarters' known corner visibilities."""
+    for k in range(4):
+        for q in range(3):
+            s_ = _QUARTERS[k, q]
+            for c in range(3):
+                tstack[sp, q, c] = smp[s_, c]
+            tvis[sp, q] = svis[s_]
+        tlevel[sp] = level
+        sp += 1
+    return sp
+
+
+@njit
+def penumbra_form_factor(tri, f_force, f_split, max_depth, bisect, px, py, pz, nx, ny, nz, eps_len,
+                         b_plane, b_link, b_tris, b_data, tstack, tlevel, tvis, poly, work):
+    """Form factor from vertex p to the visible part of triangle ``tri`` (3, 3).
+
+    A triangle whose form factor is above ``f_force`` is cut into four at its
+    edge midpoints (a shadow's corner can hide between its samples).  Below,
+    seven samples decide: its centroid and its corners and edge midpoints, each
+    moved CORNER_INSET towards the centroid.  All visible: the whole form
+    factor; none: nothing.  Otherwise, if one corner disagrees with the other
+    two, a straight shadow edge is assumed (the shadow of a polygon's edge is
+    straight): its crossings of the two edges from that corner are found by
+    ``bisect`` bisection steps each, and when the line through them puts every
+    sample on the side its ray found and the form factor is at most
+    PENUMBRA_LINE x ``f_split``, Baum's form factor of the visible side (a
+    triangle or a quadrilateral) is taken.  Else the triangle is cut into four,
+    while its form factor is above ``f_split`` and it is less than ``max_depth``
+    levels down; a last triangle takes the line's answer if there is one, or the
+    visible share of its samples.  Baum's formula is
+    additive over the pieces, so a fully visible source gives its exact form
+    factor.  A quarter reuses its parent's samples at its corners.  ``tstack``
+    (>= 3 max_depth + 1, 3, 3), ``tlevel`` and ``tvis`` (same length, 3; int8)
+    are scratch.
+    Returns (form factor, rays cast)."""
+    total = 0.0
+    nr = 0
+    for q in range(3):
+        for c in range(3):
+            tstack[0, q, c] = tri[q, c]
+        tvis[0, q] = -1
+    tlevel[0] = 0
+    sp = 1
+    g = np.empty(3)
+    nrm = np.empty(3)
+    smp = np.empty((7, 3))  # centroid, corners 0..2, midpoints of edges 01, 12, 20
+    vis = np.empty(7, np.bool_)
+    svis = np.empty(7, np.int8)
+    x1 = np.empty(3)
+    x2 = np.empty(3)
+    while sp > 0:
+        sp -= 1
+        lev = tlevel[sp]
+        t_ = tstack[sp]
+        ax, ay, az = t_[0, 0], t_[0, 1], t_[0, 2]
+        bx, by, bz = t_[1, 0], t_[1, 1], t_[1, 2]
+        cx, cy, cz = t_[2, 0], t_[2, 1], t_[2, 2]
+        # no part above the vertex's tangent plane: nothing to see
+        if (nx * (ax - px) + ny * (ay - py) + nz * (az - pz) <= 0.0 and nx * (bx - px) + ny * (by - py)
+                + nz * (bz - pz) <= 0.0 and nx * (cx - px) + ny * (cy - py) + nz * (cz - pz) <= 0.0):
+            continue
+        g[0], g[1], g[2] = (ax + bx + cx) / 3.0, (ay + by + cy) / 3.0, (az + bz + cz) / 3.0
+        for c in range(3):
+            smp[0, c] = g[c]
+            for q in range(3):
+                smp[1 + q, c] = t_[q, c]
+                smp[4 + q, c] = 0.5 * (t_[q, c] + t_[(q + 1) % 3, c])
+        f = point_polygon_form_factor(t_, 3, px, py, pz, nx, ny, nz, work)
+        if f > f_force and lev < max_depth:
+            svis[:] = -1
+            for q in range(3):
+                svis[1 + q] = tvis[sp, q]
+            sp = _push_quarters(smp, svis, lev + 1, tstack, tlevel, tvis, sp)
+            continue
+        n_vis = 0
+        for q in range(7):
+            if q == 0:
+                vis[q] = _segment_visible(g[0], g[1], g[2], px, py, pz, eps_len, b_plane, b_link, b_tris, b_data)
+                nr += 1
+            elif q <= 3 and tvis[sp, q - 1] >= 0:
+                vis[q] = tvis[sp, q - 1] == 1
+            else:
+                vis[q] = _inset_visible(smp[q, 0], smp[q, 1], smp[q, 2], g[0], g[1], g[2], px, py, pz, eps_len,
+                                        b_plane, b_link, b_tris, b_data)
+                nr += 1
+            if vis[q]:
+                n_vis += 1
+        can_split = f > f_split and lev < max_depth
+        if n_vis == 0:
+            continue
+        if n_vis == 7:
+            total += f
+            continue
+        # a straight shadow edge, if one corner o disagrees with the other two
+        o = -1
+        if vis[1] != vis[2] and vis[1] != vis[3]:
+            o = 0
+        elif vis[2] != vis[1] and vis[2] != vis[3]:
+            o = 1
+        elif vis[3] != vis[1] and vis[3] != vis[2]:
+            o = 2
+        f_line = -1.0
+        if o >= 0:
+            i = (o + 1) % 3
+            j = (o + 2) % 3
+            vo = vis[1 + o]
+            s_i = _edge_crossing(t_[o], t_[i], g, vo, bisect, px, py, pz, eps_len, b_plane, b_link, b_tris, b_data)
+            s_j = _edge_crossing(t_[o], t_[j], g, vo, bisect, px, py, pz, eps_len, b_plane, b_link, b_tris, b_data)
+            nr += 2 * bisect
+            for c in range(3):
+                x1[c] = t_[o, c] + s_i * (t_[i, c] - t_[o, c])
+                x2[c] = t_[o, c] + s_j * (t_[j, c] - t_[o, c])
+            ex, ey, ez = bx - ax, by - ay, bz - az
+            fx, fy, fz = cx - ax, cy - ay, cz - az
+            nrm[0] = ey * fz - ez * fy
+            nrm[1] = ez * fx - ex * fz
+            nrm[2] = ex * fy - ey * fx
+            side_o = _side(x1, x2, t_[o], nrm)
+            consistent = True
+            for q in (0, 4, 5, 6):
+                # on o's side of the line the samples must see what o sees
+                if (_side(x1, x2, smp[q], nrm) == side_o) != (vis[q] == vo):
+                    consistent = False
+                    break
+            if (consistent and f <= PENUMBRA_LINE * f_split) or not can_split:
+                if vo:  # the corner's side: triangle o, x1, x2
+                    for c in range(3):
+                        poly[0, c] = t_[o, c]
+                        poly[1, c] = x1[c]
+                        poly[2, c] = x2[c]
+                    f_line = point_polygon_form_factor(poly, 3, px, py, pz, nx, ny, nz, work)
+                else:  # the far side: quadrilateral x1, i, j, x2
+                    for c in range(3):
+                        poly[0, c] = x1[c]
+                        poly[1, c] = t_[i, c]
+                        poly[2, c] = t_[j, c]
+                        poly[3, c] = x2[c]
+                    f_line = point_polygon_form_factor(poly, 4, px, py, pz, nx, ny, nz, work)
+        if f_line >= 0.0:
+            total += f_line
+            continue
+        if not can_split:
+            total += f * (n_vis / 7.0)
+            continue
+        for q in range(7):
+            svis[q] = 1 if vis[q] else 0
+        sp = _push_quarters(smp, svis, lev + 1, tstack, tlevel, tvis, sp)
+    return total, nr
+
+
+@njit
+def _leaf_subsources(n0, node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children,
+                     px, py, pz, nx, ny, nz, near2, eps_len, stack, out, k):
+    """Append to ``out[k:]`` the nodes under subsource ``n0`` that vertex p
+    receives from, after the per-receiver descent of :func:`shoot`; returns
+    ``out`` (a larger copy when it filled up) and the new count."""
+    sp = 0
+    stack[sp] = n0
+    sp += 1
+    while sp > 0:
+        sp -= 1
+        n = stack[sp]
+        act = receiver_test(n, px, py, pz, nx, ny, nz, node_pts, node_nrm, node_cen, node_area, node_child_count,
+                            near2, eps_len)
+        if act < 0:
+            continue
+        c = node_child_count[n]
+        if act > 0 and sp + c <= stack.shape[0]:
+            for j in range(c):
+                stack[sp] = node_children[node_child_start[n] + j]
+                sp += 1
+            continue
+        if k == out.shape[0]:
+            grown = np.empty(2 * out.shape[0], np.int32)
+            grown[:k] = out
+            out = grown
+        out[k] = n
+        k += 1
+    return out, k
+
+
+@pjit
+def refine_penumbrae(vpos, vnrm, vrho, vrecv,
+                     node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children,
+                     node_unshot_, subs, n_subs, near2, eps_len, tolerance, max_depth, bisect, reach_factor,
+                     b_plane, b_link, b_tris, b_data, lum, received,
+                     flagged, d_rad, rays):
+    """Redo the shot for the ``flagged`` vertices: 1, a penumbra (some subsources
+    visible, some blocked); 2, next to one.  The subsources of :func:`shoot`'s
+    walk near one of the other visibility lie on the shadow's edge (all of them
+    for a vertex flagged 2); each of those gets its visible part from
+    :func:`penumbra_form_factor` instead of one ray, cut while a piece would
+    bring more than ``tolerance`` of what the vertex receives (``received``,
+    reflectance applied, from the shots before, plus this shot's one-ray
+    estimate; weighed by the ``lum`` luminance), at most ``max_depth`` levels.
+    The error of a piece is at most what it brings, so a bright, near subsource
+    is cut finely and a dim or far one costs a few rays.  The rest count whole
+    or not at all, as in :func:`shoot`.  Overwrites
+    ``d_rad[v]`` (reflectance applied) and adds to ``rays[v]`` for those
+    vertices only; the others keep one ray per subsource, exact where a vertex
+    sees all or none of every subsource."""
+    V = vpos.shape[0]
+    for v in prange(V):
+        if not flagged[v] or not vrecv[v]:
+            continue
+        work = np.empty((MAX_POLY, 3))
+        poly = np.empty((4, 3))
+        tri = np.empty((3, 3))
+        tstack = np.empty((3 * max_depth + 2, 3, 3))
+        tlevel = np.empty(3 * max_depth + 2, np.int32)
+        tvis = np.empty((3 * max_depth + 2, 3), np.int8)
+        stack = np.empty(STACK, np.int32)
+        px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
+        nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
+        # the shot's leaf subsources for this vertex, and its unoccluded form factor from them
+        leaves = np.empty(max(64, 4 * n_subs), np.int32)
+        k = 0
+        for si in range(n_subs):
+            leaves, k = _leaf_subsources(subs[si], node_pts, node_nrm, node_cen, node_area, node_child_start,
+                                 node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len,
+                                 stack, leaves, k)
+        # each leaf's centre ray (as in shoot), form factor, centroid and reach
+        vis_c = np.empty(k, np.bool_)
+        f_leaf = np.empty(k)
+        reach = np.empty(k)
+        f_all = 0.0
+        nr = 0
+        for i in range(k):
+            n = leaves[i]
+            cx, cy, cz = node_cen[n, 0], node_cen[n, 1], node_cen[n, 2]
+            vis_c[i] = _segment_visible(cx, cy, cz, px, py, pz, eps_len, b_plane, b_link, b_tris, b_data)
+            nr += 1
+            f_leaf[i] = point_polygon_form_factor(node_pts[n], 3, px, py, pz, nx, ny, nz, work)
+            f_all += f_leaf[i]
+            r2 = 0.0
+            for q in range(3):
+                ex = node_pts[n, q, 0] - cx
+                ey = node_pts[n, q, 1] - cy
+                ez = node_pts[n, q, 2] - cz
+                r2 = max(r2, ex * ex + ey * ey + ez * ez)
+            reach[i] = math.sqrt(r2)
+        # what the vertex receives (before reflectance, luminance): earlier shots plus this one's estimate
+        j_ref = 0.0
+        for i in range(k):
+            if vis_c[i]:
+                n = leaves[i]
+                j_ref += f_leaf[i] * (lum[0] * node_unshot_[n, 0] + lum[1] * node_unshot_[n, 1]
+                                      + lum[2] * node_unshot_[n, 2])
+        rho_lum = lum[0] * vrho[v, 0] + lum[1] * vrho[v, 1] + lum[2] * vrho[v, 2]
+        if rho_lum > 0.0:
+            j_ref += (lum[0] * received[v, 0] + lum[1] * received[v, 1] + lum[2] * received[v, 2]) / rho_lum
+        if j_ref <= 0.0:
+            j_ref = f_all * (lum[0] * node_unshot_[leaves[0], 0] + lum[1] * node_unshot_[leaves[0], 1]
+                             + lum[2] * node_unshot_[leaves[0], 2]) if k > 0 else 0.0
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        for i in range(k):
+            n = leaves[i]
+            # a leaf on the shadow's edge has a leaf of the other visibility near it
+            edge = flagged[v] == 2
+            for j in range(k if not edge else 0):
+                if vis_c[j] != vis_c[i]:
+                    m = leaves[j]
+                    ex = node_cen[m, 0] - node_cen[n, 0]
+                    ey = node_cen[m, 1] - node_cen[n, 1]
+                    ez = node_cen[m, 2] - node_cen[n, 2]
+                    rr = reach_factor * (reach[i] + reach[j])
+                    if ex * ex + ey * ey + ez * ez <= rr * rr:
+                        edge = True
+                        break
+            if not edge:
+                f = f_leaf[i] if vis_c[i] else 0.0
+            else:
+                for q in range(3):
+                    tri[q, 0] = node_pts[n, q, 0]
+                    tri[q, 1] = node_pts[n, q, 1]
+                    tri[q, 2] = node_pts[n, q, 2]
+                u = lum[0] * node_unshot_[n, 0] + lum[1] * node_unshot_[n, 1] + lum[2] * node_unshot_[n, 2]
+                f_cut = tolerance * j_ref / u if u > 0.0 else 1e300
+                f, r = penumbra_form_factor(tri, PENUMBRA_FORCE * f_cut, f_cut, max_depth, bisect, px, py, pz, nx, ny, nz, eps_len,
+                                            b_plane, b_link, b_tris, b_data, tstack, tlevel, tvis, poly, work)
+                nr += r
+            a0 += f * node_unshot_[n, 0]
+            a1 += f * node_unshot_[n, 1]
+            a2 += f * node_unshot_[n, 2]
+        d_rad[v, 0] = vrho[v, 0] * a0
+        d_rad[v, 1] = vrho[v, 1] * a1
+        d_rad[v, 2] = vrho[v, 2] * a2
+        rays[v] += nr
+
+
+@njit
+def flag_neighbours(elem_vertices, mixed):
+    """Mark with 2 the vertices that share an element with a penumbra vertex
+    (``mixed[v] == 1``) without being one: all their subsources' centres may be
+    visible while a corner of one is not."""
+    for e in range(elem_vertices.shape[0]):
+        a = elem_vertices[e, 0]
+        b = elem_vertices[e, 1]
+        c = elem_vertices[e, 2]
+        if mixed[a] == 1 or mixed[b] == 1 or mixed[c] == 1:
+            for w in (a, b, c):
+                if mixed[w] == 0:
+                    mixed[w] = 2
