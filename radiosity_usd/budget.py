@@ -6,15 +6,27 @@ Cornell box (``benchmarks/memory_model.py`` re-measures it): the solver's state
 grows with the number of elements, and :func:`radiosity_usd.meshing.estimate_elements`
 predicts that number from the scene's areas and the element size before any
 meshing is done.  Measured: within about 10 % on 28k to 180k elements.
+
+Next to it, :func:`estimate_bake_time` predicts the wall-clock seconds of every
+stage (reading, meshing, BSP, shooting, writing) from the same counts, the shots
+to the tolerance (:func:`estimate_shots`) and the subsources per shot;
+:func:`estimate_bake` returns both and :func:`announce_estimate` logs the one-line
+summary before a long bake starts.  ``benchmarks/scale.py`` measures both
+estimates' error (docs/scale.md).
 """
 
 from __future__ import annotations
 
+import logging
 import math
 import os
+from dataclasses import dataclass
+
+import numpy as np
 
 from .errors import SolverError
-from .meshing import estimate_elements, face_max_edges
+from .meshing import LUMINANCE, estimate_elements, face_max_edges
+from .scene import FACE_KIND_LIGHT
 
 #: resident bytes per element the mesher's upper-bound estimate predicts (fitted)
 BYTES_PER_ESTIMATED_ELEMENT = 1300
@@ -87,4 +99,215 @@ def check_memory(scene, settings, *, where: str = "") -> dict:
             f"{settings.max_edge * factor:.3g} m (elements grow as 1 / max_edge^2), or set "
             "radiosity:maxEdgeLength on the largest prims"
         )
+    return est
+
+
+# ----------------------------------------------------------------------------- time
+
+#: real vertices per element of the mesher's upper-bound estimate (scale room and the
+#: furniture room: 0.34 to 0.37; benchmarks/scale.py reports it per scene)
+VERTICES_PER_ESTIMATED_ELEMENT = 0.36
+
+
+@dataclass(frozen=True)
+class TimeModel:
+    """Constants of :func:`estimate_bake_time`: seconds on the 2-core development
+    machine with both numba threads (fitted as described in docs/scale.md; the
+    machine is shared, so expect tens of percent either way)."""
+
+    read_s: float = 0.1
+    """Reading the stage: a fixed part (USD, materials) ..."""
+    read_polygon_s: float = 2.0e-4
+    """... plus this per input polygon."""
+    mesh_element_s: float = 2.0e-5
+    """Receiver meshing (bisection, vertex split, textures), per estimated element."""
+    bsp_s: float = 1.8e-5
+    """BSP build, per ``T log2 T`` occluder triangles."""
+    ray_s: float = 1.2e-6
+    """One visibility ray with its form factor among 1000 occluder triangles (wall clock, 2 threads)."""
+    ray_exponent: float = 0.8
+    """Ray cost grows as (triangles / 1000) ** ray_exponent (docs/visibility.md)."""
+    rays_per_pair: float = 0.7
+    """Rays a shot casts per (vertex, subsource) pair: vertices behind a subsource cast
+    none, near ones descend into its children."""
+    shot_element_s: float = 5.0e-8
+    """The Python loop around the kernel per shot (patch powers, gather), per element."""
+    write_vertex_s: float = 2.0e-6
+    """Writing the layer (mesh_bakes, USD arrays, save), per vertex."""
+    patch_share: float = 1.0 / 6.0
+    """Effective share of the reflecting patches one shot's power is drawn from
+    (:func:`estimate_shots`)."""
+
+
+def estimate_shots(scene, settings, model: "TimeModel | None" = None) -> dict:
+    """Predicted shots to reach ``settings.tolerance`` (progressive refinement, closed-room model).
+
+    Once the lights are shot, the unshot power ``R`` (a fraction of the emitted
+    power, about ``rho`` after the first bounce) is spread over the reflecting
+    patches.  A shot takes the patch with the most, about ``R / P_eff``, and
+    gives back ``rho`` of it, so ``R`` falls by ``(1 - rho) R / P_eff`` per shot:
+
+        shots = n_emitting + P_eff * ln(rho / tolerance) / (1 - rho),
+        P_eff = patch_share * (reflecting patches)
+
+    with ``rho`` the area-weighted mean reflectance (luminance) of the reflecting
+    faces.  If every patch cycled between 0 and the level the greedy choice shoots
+    at, ``patch_share`` would be 1/2; the residual decay measured on the furniture
+    room (shots 20 to 80) and the scale room (shots 50 to 316) gives about 1/6
+    (docs/scale.md).  Open scenes lose power to the outside and need fewer shots.
+    Returns {"shots", "p_eff", "rho", "patches"}.
+    """
+    from .meshing import face_areas
+
+    model = model or TimeModel()
+    area = face_areas(scene)
+    sides = np.where(scene.face_double_sided, 2.0, 1.0)
+    rho = scene.face_reflectance @ LUMINANCE
+    emitting = (scene.face_emission @ LUMINANCE) > 0
+    n_emit = int(np.sum(sides[emitting]))
+    refl = (~emitting) & (rho > 0) & (area > 0)
+    n_refl = int(np.sum(sides[refl]))
+    if n_refl == 0 or n_emit == 0:
+        return {"shots": n_emit, "p_eff": 0.0, "rho": 0.0, "patches": n_refl}
+    rho_mean = float(np.sum(area[refl] * rho[refl] * sides[refl]) / np.sum(area[refl] * sides[refl]))
+    p_eff = max(model.patch_share * n_refl, 1.0)
+    tol = float(settings.tolerance)
+    rounds = max(math.log(max(rho_mean, tol) / tol), 0.0) / max(1.0 - rho_mean, 1e-3)
+    return {"shots": int(math.ceil(n_emit + p_eff * rounds)), "p_eff": p_eff, "rho": rho_mean, "patches": n_refl}
+
+
+def subsources_per_patch(scene, max_subsource_edge: float, area=None) -> np.ndarray:
+    """(F,) subsources the edge and aspect criteria cut each face into: the most of its
+    triangles, ``area / (L^2 / 4)`` (a bisection node with longest edge ``L`` has area
+    about ``L^2 / 4``) and, for thin faces, the elongation ``a / b ~ P^2 / 4A - 2`` of a
+    rectangle with the face's perimeter ``P`` and area ``A`` (pieces stop at 2:1)."""
+    from .meshing import face_areas
+
+    if area is None:
+        area = face_areas(scene)
+    off = scene.face_offsets
+    n_tri = np.diff(off) - 2
+    pts = scene.points[scene.face_vertices]
+    nxt = np.arange(pts.shape[0]) + 1
+    last = off[1:] - 1
+    nxt[last] = off[:-1]
+    seg = np.linalg.norm(pts[nxt] - pts, axis=1)
+    perimeter = np.add.reduceat(seg, off[:-1]) if seg.size else np.zeros(len(area))
+    L = float(max_subsource_edge)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        thin = np.where(area > 0, perimeter**2 / (4.0 * area) - 2.0, 0.0)
+    return np.maximum.reduce([n_tri.astype(float), np.ceil(area / (0.25 * L * L)), np.ceil(thin)])
+
+
+def mean_subsources(scene, settings, model: "TimeModel | None" = None) -> float:
+    """Subsources of a typical shot: per patch ``max(triangles, area / (L^2 / 4))`` for the
+    subsource edge ``L`` (a bisection node with longest edge ``L`` has area about ``L^2 / 4``),
+    at least ``power / max_subsource_power`` on emitters, averaged with the shot weights
+    ``area * rho`` of :func:`estimate_shots` (emitters once each)."""
+    from .meshing import face_areas
+
+    area = face_areas(scene)
+    L = float(settings.max_subsource_edge)
+    k = subsources_per_patch(scene, L, area)
+    e_lum = math.pi * (scene.face_emission @ LUMINANCE)
+    sides = np.where(scene.face_double_sided, 2.0, 1.0)
+    power = e_lum * area * sides
+    emitting = e_lum > 0
+    if power.sum() > 0:
+        k = np.where(emitting, np.maximum(k, np.ceil(power / (settings.max_subsource_power * power.sum()))), k)
+    rho = scene.face_reflectance @ LUMINANCE
+    w = np.where(emitting, 0.0, area * rho * sides)
+    shots = estimate_shots(scene, settings, model)
+    n_emit = max(int(np.sum(sides[emitting])), 0)
+    n_refl = max(shots["shots"] - n_emit, 0)
+    total = n_emit + n_refl
+    if total == 0:
+        return 0.0
+    k_emit = float(np.sum((k * sides)[emitting]))
+    k_refl = float(np.sum(w * k) / w.sum()) if w.sum() > 0 else 0.0
+    return (k_emit + n_refl * k_refl) / total
+
+
+def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
+    """Predicted wall-clock seconds of a bake of ``scene`` with resolved ``settings``, per stage.
+
+    ``elements`` from the mesher's estimate, ``vertices = VERTICES_PER_ESTIMATED_ELEMENT *
+    elements``, ``T`` occluder triangles, ``shots`` and ``k`` subsources per shot from
+    :func:`estimate_shots` / :func:`mean_subsources`:
+
+        read   = read_s + read_polygon_s * polygons
+        mesh   = mesh_element_s * elements
+        bsp    = bsp_s * T log2 T
+        shot   = rays_per_pair * vertices * k * ray_s (T / 1000) ** ray_exponent + shot_element_s * elements
+        shoot  = shots * shot              (bounded by settings.max_shots)
+        write  = write_vertex_s * vertices
+
+    Returns every term (seconds) and ``seconds``, their sum.
+    """
+    h = face_max_edges(scene, settings.max_edge, max_subsource_power=settings.max_subsource_power,
+                       min_area=settings.area_threshold)
+    elements = float(estimate_elements(scene, h))
+    vertices = VERTICES_PER_ESTIMATED_ELEMENT * elements
+    light = scene.face_kind[scene.triangle_face] == FACE_KIND_LIGHT
+    T = float(np.count_nonzero(~light))
+    shots = estimate_shots(scene, settings, model)
+    n_shots = min(shots["shots"], int(settings.max_shots))
+    k = mean_subsources(scene, settings, model)
+    ray = model.ray_s * (max(T, 1.0) / 1000.0) ** model.ray_exponent
+    rays_per_shot = model.rays_per_pair * vertices * k
+    per_shot = rays_per_shot * ray + model.shot_element_s * elements
+    out = {
+        "vertices": int(vertices),
+        "elements": int(elements),
+        "occluder_triangles": int(T),
+        "shots": int(n_shots),
+        "p_eff": shots["p_eff"],
+        "rho": shots["rho"],
+        "subsources_per_shot": k,
+        "rays_per_shot": rays_per_shot,
+        "seconds_per_shot": per_shot,
+        "read_s": model.read_s + model.read_polygon_s * scene.n_faces,
+        "mesh_s": model.mesh_element_s * elements,
+        "bsp_s": model.bsp_s * T * math.log2(max(T, 2.0)),
+        "shoot_s": n_shots * per_shot,
+        "write_s": model.write_vertex_s * vertices,
+    }
+    out["seconds"] = out["read_s"] + out["mesh_s"] + out["bsp_s"] + out["shoot_s"] + out["write_s"]
+    return out
+
+
+def estimate_bake(scene, settings) -> dict:
+    """Memory and time estimate together: :func:`estimate_bake_memory` (``elements``,
+    ``bytes``) and :func:`estimate_bake_time` (every other key, ``seconds`` the total)."""
+    out = estimate_bake_time(scene, settings)
+    out.update(estimate_bake_memory(scene, settings))
+    return out
+
+
+def format_estimate(est: dict) -> str:
+    """One line for a log or terminal before a long bake starts."""
+    s = est["seconds"]
+    if s < 120:
+        t = f"{s:.0f} s"
+    elif s < 7200:
+        t = f"{s / 60:.0f} min"
+    elif s < 172800:
+        t = f"{s / 3600:.1f} h"
+    else:
+        t = f"{s / 86400:.0f} days"
+    return (f"estimate: about {est['vertices']:,} vertices, {est['shots']:,} shots, "
+            f"{est['bytes'] / 2**30:.2f} GiB extra memory, {t} "
+            f"(meshing {est['mesh_s']:.1f} s, shooting {est['shoot_s']:.0f} s, writing {est['write_s']:.1f} s)")
+
+
+def announce_estimate(scene, settings, *, log=None, min_seconds: float = 10.0) -> dict:
+    """Estimate the bake and, when it is predicted to take at least ``min_seconds``, pass
+    :func:`format_estimate`'s line to ``log`` (default: the ``radiosity_usd`` logger at INFO).
+    Returns the estimate.  ``settings`` must be resolved (``Settings.resolved(scene)``)."""
+    est = estimate_bake(scene, settings)
+    if est["seconds"] >= min_seconds:
+        if log is None:
+            logging.getLogger("radiosity_usd").info(format_estimate(est))
+        else:
+            log(format_estimate(est))
     return est

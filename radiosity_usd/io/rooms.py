@@ -26,7 +26,7 @@ import numpy as np
 
 from .samples import PROVENANCE_KEY, _define_mesh, _export, _new_stage, _preview_material, _to_vt
 
-__all__ = ["thesis_room", "furniture_room", "THESIS_ROOM_MAX_EDGE", "FURNITURE_ROOM_MAX_EDGE"]
+__all__ = ["thesis_room", "furniture_room", "scale_room", "THESIS_ROOM_MAX_EDGE", "FURNITURE_ROOM_MAX_EDGE"]
 
 PathLike = str | os.PathLike
 
@@ -116,6 +116,30 @@ def _mesh(stage, path, quads, material):
     return quads.shape[0]
 
 
+def _furnish(stage, rng, mats, nx, ny, *, digits):
+    """One piece of furniture per 2 x 2 m cell of an ``nx x ny`` grid under
+    /World/Furniture: a table on every fourth cell, else a box of random height
+    (w, d in [0.6, 1.3] m, placed at random in the cell).  Returns the polygons."""
+    n = 0
+    k = 0
+    for j in range(ny):
+        for i in range(nx):
+            x0, y0 = i * 2.0 + 0.3, j * 2.0 + 0.3
+            w, d = rng.uniform(0.6, 1.3, size=2)
+            ox, oy = rng.uniform(0.0, 1.4 - np.array([w, d]), size=2)
+            if (i + j) % 4 == 0:
+                quads = _table(x0 + ox, y0 + oy, w, d, 0.75)
+                name = f"Table{k:0{digits}d}"
+            else:
+                h = rng.uniform(0.4, 2.0)
+                quads = _box((x0 + ox, y0 + oy, 0.0), (x0 + ox + w, y0 + oy + d, h),
+                             faces=("top", "xlo", "xhi", "ylo", "yhi"))
+                name = f"Box{k:0{digits}d}"
+            n += _mesh(stage, f"/World/Furniture/{name}", quads, mats[k % 3])
+            k += 1
+    return n
+
+
 def _finish(stage, builder, params, doc):
     stage.GetRootLayer().documentation = doc
     info = {"builder": f"radiosity_usd.io.rooms.{builder}",
@@ -170,24 +194,48 @@ def furniture_room(path: PathLike, *, light_le: float = 3.0, seed: int = 7) -> p
     mats = [_preview_material(stage, f"/World/Materials/Furniture{k}", diffuse=rho, emissive=None)
             for k, rho in enumerate(((0.55, 0.4, 0.25), (0.3, 0.35, 0.5), (0.6, 0.6, 0.55)))]
     # an 8 x 6 grid of 2 x 2 m cells; each cell holds one piece
-    k = 0
-    for j in range(6):
-        for i in range(8):
-            x0, y0 = i * 2.0 + 0.3, j * 2.0 + 0.3
-            w, d = rng.uniform(0.6, 1.3, size=2)
-            ox, oy = rng.uniform(0.0, 1.4 - np.array([w, d]).clip(max=1.4) + 0.0, size=2)
-            if (i + j) % 4 == 0:
-                quads = _table(x0 + ox, y0 + oy, w, d, 0.75)
-                name = f"Table{k:02d}"
-            else:
-                h = rng.uniform(0.4, 2.0)
-                quads = _box((x0 + ox, y0 + oy, 0.0), (x0 + ox + w, y0 + oy + d, h),
-                             faces=("top", "xlo", "xhi", "ylo", "yhi"))
-                name = f"Box{k:02d}"
-            n += _mesh(stage, f"/World/Furniture/{name}", quads, mats[k % 3])
-            k += 1
+    n += _furnish(stage, rng, mats, 8, 6, digits=2)
     _finish(stage, "furniture_room", {"light_le": float(light_le), "seed": int(seed), "polygons": n,
                                       "max_edge_for_100k_vertices": FURNITURE_ROOM_MAX_EDGE},
             f"Furniture room: 16 x 12 x 3.5 m, {n} polygons, 8 emissive ceiling tiles (L_e = {light_le} W/sr/m^2), "
             f"48 pieces of furniture. Bake with --max-edge {FURNITURE_ROOM_MAX_EDGE} for about 100k vertices.")
+    return _export(stage, path)
+
+
+def scale_room(path: PathLike, *, cells: tuple[int, int] = (12, 8), lights: int = 8, light_le: float = 3.0,
+               seed: int = 11) -> pathlib.Path:
+    """A furnished room for the scale benchmark (issue 10): ``2 nx x 2 ny x 3.5`` m for
+    ``cells = (nx, ny)``, one piece of furniture per 2 x 2 m cell (a table on every
+    fourth cell, else a box of random height), and a ceiling of ``nx x ny`` tiles of
+    which ``lights`` (spread over two rows) emit ``light_le`` W sr^-1 m^-2.
+
+    The input is small (a few hundred to a few thousand polygons); the benchmark
+    sets the output size with ``--max-edge``.  Deterministic in its arguments.
+    """
+    nx, ny = (int(c) for c in cells)
+    if nx < 2 or ny < 2 or not (1 <= lights <= nx * ny):
+        raise ValueError(f"scale_room: need cells >= (2, 2) and 1 <= lights <= nx * ny, got {cells}, {lights}")
+    stage, world = _new_stage("Z", 1.0, None, "/World")
+    from pxr import UsdGeom
+
+    UsdGeom.Xform.Define(stage, "/World/Room")
+    UsdGeom.Xform.Define(stage, "/World/Furniture")
+    X, Y, Z = 2.0 * nx, 2.0 * ny, 3.5
+    rows = (ny // 4, ny - 1 - ny // 4) if ny >= 4 else (0, ny - 1)
+    per_row = [lights - lights // 2, lights // 2]
+    tiles = []
+    for r, count in zip(rows, per_row):
+        for q in range(count):
+            tiles.append((int((q + 0.5) * nx / count), r))
+    tiles = list(dict.fromkeys(tiles))
+    n = _room(stage, (X, Y, Z), (nx, ny), tiles, wall_rho=0.6, floor_rho=0.3, ceiling_rho=0.75, light_le=light_le)
+    rng = np.random.default_rng(seed)
+    mats = [_preview_material(stage, f"/World/Materials/Furniture{k}", diffuse=rho, emissive=None)
+            for k, rho in enumerate(((0.55, 0.4, 0.25), (0.3, 0.35, 0.5), (0.6, 0.6, 0.55)))]
+    n += _furnish(stage, rng, mats, nx, ny, digits=3)
+    k = nx * ny
+    _finish(stage, "scale_room", {"nx": nx, "ny": ny, "lights": len(tiles), "light_le": float(light_le),
+                                  "seed": int(seed), "polygons": n},
+            f"Scale room (issue 10): {X:g} x {Y:g} x {Z:g} m, {n} polygons, {len(tiles)} emissive ceiling tiles "
+            f"(L_e = {light_le} W/sr/m^2), {k} pieces of furniture. The benchmark sets the size with --max-edge.")
     return _export(stage, path)

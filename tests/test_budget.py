@@ -1,0 +1,141 @@
+"""The up-front bake estimate of radiosity_usd/budget.py against quantities counted on
+real meshes and scenes (no timing: the seconds are a model, their error is measured by
+benchmarks/scale.py and tabled in docs/scale.md)."""
+
+from __future__ import annotations
+
+import logging
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from radiosity_usd import budget
+from radiosity_usd.io.usd_reader import read_stage
+from radiosity_usd.kernels.shoot import select_subsources
+from radiosity_usd.meshing import LUMINANCE, build_receiver_mesh
+from radiosity_usd.solver import Settings, build_occluders
+
+SAMPLES = Path(__file__).resolve().parents[1] / "samples"
+
+
+@pytest.fixture(scope="module")
+def thesis():
+    return read_stage(str(SAMPLES / "thesis_room.usda"))
+
+
+def test_estimated_vertices_match_the_mesh(thesis):
+    # VERTICES_PER_ESTIMATED_ELEMENT turns the mesher's element bound into vertices
+    for h in (0.5, 0.25):
+        s = Settings(max_edge=h).resolved(thesis)
+        est = budget.estimate_bake_time(thesis, s)
+        mesh = build_receiver_mesh(thesis, h)
+        assert est["vertices"] == pytest.approx(mesh.n_vertices, rel=0.3)
+        assert est["elements"] >= mesh.n_elements  # an upper bound
+
+
+def test_occluder_triangles_are_the_bsp_input(thesis):
+    s = Settings(max_edge=0.5).resolved(thesis)
+    est = budget.estimate_bake_time(thesis, s)
+    assert est["occluder_triangles"] == build_occluders(thesis).v0.shape[0]
+
+
+def test_subsource_formula_against_select_subsources(thesis):
+    # per patch: max(triangles, area / (L^2 / 4), elongation) against the real cut of the
+    # patch's bisection trees by the edge criterion alone (power criterion switched off)
+    h = 0.25
+    s = Settings(max_edge=h).resolved(thesis)
+    mesh = build_receiver_mesh(thesis, h)
+    L = s.max_subsource_edge
+    node_u = np.ones((mesh.node_area.shape[0], 3))
+    out = np.empty(mesh.node_area.shape[0], np.int32)
+    predicted_k = budget.subsources_per_patch(thesis, L)
+    ratios = []
+    for p in range(mesh.patch_face.shape[0]):
+        f = int(mesh.patch_face[p])
+        k = select_subsources(mesh.patch_roots[p], mesh.node_area, mesh.node_edge, node_u,
+                              mesh.node_child_start, mesh.node_child_count, mesh.node_children,
+                              LUMINANCE.copy(), np.inf, L, out)
+        ratios.append(k / predicted_k[f])
+    ratios = np.array(ratios)
+    assert np.all(ratios >= 0.25) and np.all(ratios <= 4.0)
+    assert 0.5 <= np.exp(np.mean(np.log(ratios))) <= 2.0
+
+
+def test_shots_grow_with_log_tolerance(thesis):
+    a = budget.estimate_shots(thesis, Settings(max_edge=0.5, tolerance=1e-3).resolved(thesis))
+    b = budget.estimate_shots(thesis, Settings(max_edge=0.5, tolerance=1e-4).resolved(thesis))
+    assert 0 < a["rho"] < 1
+    # each factor 10 in tolerance costs P_eff ln(10) / (1 - rho) shots
+    assert b["shots"] - a["shots"] == pytest.approx(a["p_eff"] * math.log(10) / (1 - a["rho"]), abs=1.0)
+    # the emitting patches are shot at least once each
+    assert a["shots"] >= 4
+    assert a["p_eff"] == pytest.approx(budget.TimeModel().patch_share * a["patches"])
+
+
+def test_rho_is_the_area_weighted_reflectance(thesis):
+    from radiosity_usd.meshing import face_areas
+
+    est = budget.estimate_shots(thesis, Settings().resolved(thesis))
+    area = face_areas(thesis)
+    rho = thesis.face_reflectance @ LUMINANCE
+    refl = ((thesis.face_emission @ LUMINANCE) == 0) & (rho > 0)
+    assert est["rho"] == pytest.approx(float(np.sum(area[refl] * rho[refl]) / np.sum(area[refl])))
+
+
+def test_time_terms_add_up_and_max_shots_caps(thesis):
+    s = Settings(max_edge=0.3).resolved(thesis)
+    est = budget.estimate_bake(thesis, s)
+    parts = est["read_s"] + est["mesh_s"] + est["bsp_s"] + est["shoot_s"] + est["write_s"]
+    assert est["seconds"] == pytest.approx(parts)
+    assert est["shoot_s"] == pytest.approx(est["shots"] * est["seconds_per_shot"])
+    assert est["bytes"] == budget.estimate_bake_memory(thesis, s)["bytes"]
+    s.max_shots = 3
+    assert budget.estimate_bake_time(thesis, s)["shots"] == 3
+
+
+def test_finer_mesh_costs_more_per_shot(thesis):
+    # vertices grow as 1 / h^2; subsources per shot too while the subsource edge is 4 h
+    a = budget.estimate_bake_time(thesis, Settings(max_edge=0.4).resolved(thesis))
+    b = budget.estimate_bake_time(thesis, Settings(max_edge=0.2).resolved(thesis))
+    assert b["vertices"] / a["vertices"] == pytest.approx(4.0, rel=0.25)
+    assert b["seconds_per_shot"] > 4.0 * a["seconds_per_shot"]
+    assert b["shots"] == a["shots"]  # shots depend on patches, not on the mesh
+
+
+def test_announce_only_long_bakes(thesis):
+    s = Settings(max_edge=0.3).resolved(thesis)
+    lines = []
+    est = budget.announce_estimate(thesis, s, log=lines.append, min_seconds=0.0)
+    assert len(lines) == 1 and f"{est['shots']:,} shots" in lines[0] and "GiB" in lines[0]
+    budget.announce_estimate(thesis, s, log=lines.append, min_seconds=1e12)
+    assert len(lines) == 1
+
+
+def test_announce_logs_to_the_package_logger(thesis, caplog):
+    s = Settings(max_edge=0.3).resolved(thesis)
+    with caplog.at_level(logging.INFO, logger="radiosity_usd"):
+        budget.announce_estimate(thesis, s, min_seconds=0.0)
+    assert any(r.getMessage().startswith("estimate: about") for r in caplog.records)
+
+
+def test_bake_hands_the_estimate_to_announce_and_records_it(tmp_path, monkeypatch):
+    # api.bake calls the estimate after the memory check; the threshold is lowered so that
+    # this small bake is announced, which tests the wiring, not the 10 s rule above
+    import functools
+
+    from radiosity_usd import api
+
+    monkeypatch.setattr(api, "announce_estimate", functools.partial(budget.announce_estimate, min_seconds=0.0))
+    lines = []
+    root = Path(__file__).resolve().parents[1]
+    result = api.bake(str(root / "samples" / "parallel_squares.usda"), str(tmp_path / "out.usda"),
+                      overrides={"max_shots": 3}, announce=lines.append)
+    assert len(lines) == 1 and lines[0].startswith("estimate: about ")
+    assert 0 < result.stats["shots_estimate"] <= 3 and result.stats["time_estimate_s"] > 0
+    # not for the methods the time model does not cover
+    lines.clear()
+    result = api.bake(str(root / "samples" / "parallel_squares.usda"), str(tmp_path / "out2.usda"),
+                      overrides={"max_shots": 3, "method": "wallace"}, announce=lines.append)
+    assert lines == [] and "time_estimate_s" not in result.stats
