@@ -12,7 +12,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 
 from . import __version__, interrupts
-from .budget import check_memory
+from .budget import announce_estimate, check_memory
 from .errors import OutputError, SceneError, SchemaError
 from .scene import Scene
 from .solver import Settings, Solution, solve
@@ -176,6 +176,7 @@ def bake(
     snapshots: str | None = None,
     snapshot_every: int = 10,
     snapshot_layers: bool = False,
+    announce=None,
 ) -> BakeResult:
     """Read ``input_path``, solve, and write the baked layer to ``output_path``.
 
@@ -188,6 +189,8 @@ def bake(
     one output, all with one display exposure (the smallest of the frames', so
     no frame is pushed brighter than its own rule would); exclusive with
     ``time_code``.  The result's ``scene`` and ``solution`` are the last frame's.
+    ``announce(line)``, when given, receives the one-line estimate of memory and
+    time before a bake predicted to take 10 s or more.
     The input is never modified; the output is written atomically.
     """
     from .io.provenance import file_sha256, input_layers
@@ -229,12 +232,21 @@ def bake(
                 f"{input_path}: no emitters{where} (no emissiveColor > 0 and no lights); the bake is all zero"
             )
         memory = check_memory(scene, settings.resolved(scene), where=input_path)
+        # the up-front estimate of the hybrid uniform bake (radiosity_usd/budget.py; its error is
+        # measured in docs/scale.md), handed to ``announce`` when it predicts 10 s or more
+        resolved_settings = settings.resolved(scene)
+        estimate = None
+        if resolved_settings.method == "hybrid" and resolved_settings.subdivision == "uniform":
+            estimate = announce_estimate(scene, resolved_settings, log=announce or (lambda line: None))
         observer = None
         if snapshots is not None:
             observer = _snapshot_writer(input_path, scene, settings, snapshots, snapshot_every, snapshot_layers)
         solution = solve(scene, settings, progress=_checking(progress), observer=observer)
         interrupts.check()
         solution.stats["memory_estimate_bytes"] = memory["bytes"]
+        if estimate is not None:
+            solution.stats["time_estimate_s"] = float(estimate["seconds"])
+            solution.stats["shots_estimate"] = int(estimate["shots"])
         t_solve = time.perf_counter()
         t_read_total += t_read - t_frame
         t_solve_total += t_solve - t_read

@@ -107,6 +107,7 @@ def _cmd_bake(args) -> int:
         snapshots=args.snapshots,
         snapshot_every=args.every,
         snapshot_layers=args.snapshot_layers,
+        announce=None if (args.quiet or args.json) else (lambda line: print(f"radiosity-usd: {line}", file=sys.stderr)),
     )
     s = result.stats
     if args.json:
