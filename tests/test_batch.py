@@ -334,8 +334,10 @@ output = "out/{{stem}}.usda"
 maxEdge = {COARSE}
 [[override]]
 match = "cornell_box.usda"
-settings = {{ maxEdge = 0.05 }}
+settings = {{ maxEdge = 0.03 }}
 """)
+    # the Cornell job takes about 6 s on a quiet machine (0.9 s at 0.05 m, which a quiet machine
+    # could finish between its "start" line, drained every 0.2 s, and the signal)
     report = tmp_path / "r.json"
     proc = subprocess.Popen([sys.executable, "-m", "radiosity_usd.cli", "batch", str(cfg), "--workers", "1",
                              "--verbose", "--report", str(report)],
