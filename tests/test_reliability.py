@@ -148,9 +148,10 @@ def test_an_interrupted_bake_leaves_no_partial_output(tmp_path, sig):
     from radiosity_usd.io.usd_writer import validate_output
 
     out = tmp_path / "full.usda"
-    t0 = time.perf_counter()
-    subprocess.run(_bake_cmd(out), check=True, cwd=ROOT, capture_output=True)
-    full = time.perf_counter() - t0
+    for _ in range(2):  # the second run is timed: the first may compile the kernels into the cache
+        t0 = time.perf_counter()
+        subprocess.run(_bake_cmd(out), check=True, cwd=ROOT, capture_output=True)
+        full = time.perf_counter() - t0
     assert out.exists()
     seen = {"absent": 0, "complete": 0}
     for k, frac in enumerate((0.15, 0.4, 0.6, 0.75, 0.85, 0.92, 0.97)):
@@ -196,10 +197,13 @@ def test_ctrl_c_at_any_moment_of_start_up_stops_the_bake(tmp_path):
     swallowed interrupt (a bake that goes on to exit 0) nor a traceback from a
     half-loaded pxr. Without the guard of radiosity_usd/interrupts.py both happen
     at some of these moments."""
+    from radiosity_usd.io.usd_writer import validate_output
+
     out = tmp_path / "full.usda"
-    t0 = time.perf_counter()
-    subprocess.run(_bake_cmd(out), check=True, cwd=ROOT, capture_output=True)
-    full = time.perf_counter() - t0
+    for _ in range(2):  # the second run is timed: the first may compile the kernels into the cache
+        t0 = time.perf_counter()
+        subprocess.run(_bake_cmd(out), check=True, cwd=ROOT, capture_output=True)
+        full = time.perf_counter() - t0
     for k, frac in enumerate(np.linspace(0.03, 0.7, 14)):
         target = tmp_path / f"cut{k}.usda"
         proc = subprocess.Popen(_bake_cmd(target), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
@@ -209,7 +213,8 @@ def test_ctrl_c_at_any_moment_of_start_up_stops_the_bake(tmp_path):
         text = err.decode(errors="replace")
         assert proc.returncode in (130, -signal.SIGINT), (round(frac * full, 2), proc.returncode, text)
         assert "TypeError" not in text and "Error loading lib" not in text, text
-        assert not target.exists()
+        if target.exists():  # the signal came after the write: the file must be whole
+            assert validate_output(str(target)) == []
 
 
 # ----------------------------------------------------------------------------- fuzzing the reader
