@@ -114,6 +114,19 @@ def receiver_test(n, px, py, pz, nx, ny, nz, node_pts, node_nrm, node_cen, node_
     return 0
 
 
+@njit
+def subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work):
+    """Baum's form factor from vertex p (unit normal n) to subsource node ``n``.
+
+    The triangle is copied into ``poly`` (3, 3), not passed as a view: a view per
+    pair costs an atomic reference count that all threads share."""
+    for q in range(3):
+        poly[q, 0] = node_pts[n, q, 0]
+        poly[q, 1] = node_pts[n, q, 1]
+        poly[q, 2] = node_pts[n, q, 2]
+    return point_polygon_form_factor(poly, 3, px, py, pz, nx, ny, nz, work)
+
+
 @pjit
 def shoot(vpos, vnrm, vrho, vrecv,
           node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children, node_unshot_,
@@ -175,13 +188,7 @@ def shoot(vpos, vnrm, vrho, vrecv,
                                 b_plane, b_link, b_tris, b_data):
                     n_blocked += 1
                     continue
-                # a copy, not a view: a view per pair costs an atomic
-                # reference count that all threads share
-                for q in range(3):
-                    poly[q, 0] = node_pts[n, q, 0]
-                    poly[q, 1] = node_pts[n, q, 1]
-                    poly[q, 2] = node_pts[n, q, 2]
-                f = point_polygon_form_factor(poly, 3, px, py, pz, nx, ny, nz, work)
+                f = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work)
                 a0 += f * node_unshot_[n, 0]
                 a1 += f * node_unshot_[n, 1]
                 a2 += f * node_unshot_[n, 2]
@@ -280,11 +287,7 @@ def shoot_hemicubes(vpos, vnrm, vrecv,
                         n_blk += 1
                         continue
                     n_vis += 1
-                    for q in range(3):
-                        poly[q, 0] = node_pts[n, q, 0]
-                        poly[q, 1] = node_pts[n, q, 1]
-                        poly[q, 2] = node_pts[n, q, 2]
-                    f = point_polygon_form_factor(poly, 3, px, py, pz, nx, ny, nz, work)
+                    f = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work)
                     a0 += f * node_unshot_[n, 0]
                     a1 += f * node_unshot_[n, 1]
                     a2 += f * node_unshot_[n, 2]
@@ -673,7 +676,7 @@ def refine_penumbrae(vpos, vnrm, vrho, vrecv,
             cx, cy, cz = node_cen[n, 0], node_cen[n, 1], node_cen[n, 2]
             vis_c[i] = _segment_visible(cx, cy, cz, px, py, pz, eps_len, b_plane, b_link, b_tris, b_data)
             nr += 1
-            f_leaf[i] = point_polygon_form_factor(node_pts[n], 3, px, py, pz, nx, ny, nz, work)
+            f_leaf[i] = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, tri, work)
             f_all += f_leaf[i]
             r2 = 0.0
             for q in range(3):
