@@ -1,4 +1,4 @@
-"""Cost and accuracy of the penumbra refinement (``penumbra_tolerance``); prints JSON.
+"""Cost and accuracy of the penumbra modes (``penumbra``: off, exact, sampled at ``penumbra_tolerance``); prints JSON.
 
     .venv/bin/python benchmarks/penumbra.py [--shots 6] [--max-edge 0.34]
 
@@ -7,8 +7,9 @@ Accuracy: the partial-blocking scenes of thesis §3.3 (tests/test_methods.py:
 shifted by 0.25 m) against the exact clipped answer of tests/exact_reference.py;
 mean and max relative error over the receiving vertices.  Cost: the same and the
 furniture room (``samples/furniture_room.usda``, its first ``--shots`` shots, the
-eight lights), rays and seconds against ``penumbra_tolerance = 0`` in the same
-run (the machine is shared: read the ratios, the rays above all).
+eight lights), rays, occluders clipped and seconds against ``penumbra = "off"``
+in the same run (the machine is shared: read the ratios).  Each configuration
+runs ``--repeat`` times and keeps its fastest time.
 """
 
 from __future__ import annotations
@@ -28,7 +29,9 @@ from radiosity_usd.solver import Settings, solve  # noqa: E402
 # the partial-blocking scenes and their exact answer, as the tests build them
 from test_methods import PLACE_EDGE, place_blocker, place_errors  # noqa: E402
 
-TOLERANCES = (0.0, 0.02, 0.01, 0.005, 0.002)
+#: (label, settings): one ray per subsource, the exact clip, the sampled refinement at four tolerances
+MODES = [("off", dict(penumbra="off")), ("exact", dict(penumbra="exact"))] + [
+    (f"sampled {t:g}", dict(penumbra="sampled", penumbra_tolerance=t)) for t in (0.02, 0.01, 0.005, 0.002)]
 
 
 class _Dirs:
@@ -49,35 +52,45 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--shots", type=int, default=6)
     p.add_argument("--max-edge", type=float, default=0.34)
+    p.add_argument("--repeat", type=int, default=2)
     args = p.parse_args(argv)
     dirs = _Dirs(Path(tempfile.mkdtemp()))
     rows = []
+
+    def timed(run):
+        best = None
+        for _ in range(max(1, args.repeat)):
+            t = time.perf_counter()
+            out = run()
+            dt = time.perf_counter() - t
+            best = dt if best is None else min(best, dt)
+        return out, best
+
+    def row(scene, label, kw, sol, dt, base, **extra):
+        st = sol.stats
+        r = dict(scene=scene, penumbra=label, settings=kw, vertices=sol.mesh.n_vertices, **extra,
+                 rays=int(st["rays"]), rays_ratio=st["rays"] / base[0],
+                 occluders_clipped=int(st["penumbra_clips"]), clip_fallbacks=int(st["penumbra_clip_fallbacks"]),
+                 seconds=dt, time_ratio=dt / base[1], penumbra_vertex_shots=int(st["penumbra_vertex_shots"]))
+        rows.append(r)
+        print(json.dumps(r), flush=True)
+
     for shift in (0.0, 0.25):
         scene, blocker = place_blocker(dirs, shift)
-        place_errors(scene, blocker, dict(penumbra_tolerance=0.02), PLACE_EDGE)  # compile
+        for _, kw in MODES:
+            place_errors(scene, blocker, kw, PLACE_EDGE)  # compile
         base = None
-        for tol in TOLERANCES:
-            t = time.perf_counter()
-            sol, rel = place_errors(scene, blocker, dict(penumbra_tolerance=tol), PLACE_EDGE)
-            dt = time.perf_counter() - t
+        for label, kw in MODES:
+            (sol, rel), dt = timed(lambda: place_errors(scene, blocker, kw, PLACE_EDGE))
             base = base or (sol.stats["rays"], dt)
-            rows.append(dict(scene=f"blocker shift {shift:g}", penumbra_tolerance=tol, vertices=sol.mesh.n_vertices,
-                             mean_rel_error=float(rel.mean()), max_rel_error=float(rel.max()),
-                             rays=int(sol.stats["rays"]), rays_ratio=sol.stats["rays"] / base[0], seconds=dt,
-                             time_ratio=dt / base[1], penumbra_vertex_shots=int(sol.stats["penumbra_vertex_shots"])))
-            print(json.dumps(rows[-1]), flush=True)
+            row(f"blocker shift {shift:g}", label, kw, sol, dt, base,
+                mean_rel_error=float(rel.mean()), max_rel_error=float(rel.max()))
     room = read_stage(ROOT / "samples" / "furniture_room.usda")
     base = None
-    for tol in TOLERANCES:
-        t = time.perf_counter()
-        sol = solve(room, Settings(max_edge=args.max_edge, max_shots=args.shots, penumbra_tolerance=tol))
-        dt = time.perf_counter() - t
+    for label, kw in MODES:
+        sol, dt = timed(lambda: solve(room, Settings(max_edge=args.max_edge, max_shots=args.shots, **kw)))
         base = base or (sol.stats["rays"], dt)
-        rows.append(dict(scene=f"furniture room, {args.shots} shots", penumbra_tolerance=tol,
-                         vertices=sol.mesh.n_vertices, rays=int(sol.stats["rays"]),
-                         rays_ratio=sol.stats["rays"] / base[0], seconds=dt, time_ratio=dt / base[1],
-                         penumbra_vertex_shots=int(sol.stats["penumbra_vertex_shots"])))
-        print(json.dumps(rows[-1]), flush=True)
+        row(f"furniture room, {args.shots} shots", label, kw, sol, dt, base)
     return 0
 
 

@@ -54,9 +54,12 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--max-shots", type=int, help="upper bound on shots (default 100000)")
     b.add_argument("--max-subsource-power", type=_positive, help="largest share of emitted power per subsource (default 0.05)")
     b.add_argument("--max-subsource-edge", type=_positive, help="longest subsource edge in metres (default 4 x max edge)")
+    b.add_argument("--penumbra", choices=("exact", "sampled", "off"),
+                   help="receivers in a light's penumbra: the exact visible part of each subsource (default), "
+                        "sampled and cut to --penumbra-tolerance, or off (one ray per subsource)")
     b.add_argument("--penumbra-tolerance", type=float,
-                   help="cut subsources on a shadow's edge per receiver while a piece's form factor is above this "
-                        "share of the receiver's (0.002: within 1 %% under partial blocking; default 0, one ray each)")
+                   help="the error a penumbra receiver may keep per shot, as a share of what it receives "
+                        "(default 0.005)")
     b.add_argument("--near-distance", type=_positive, help="normalised distance below which subsources are split per receiver (default 1.0)")
     b.add_argument("--crease-angle", type=float, help="degrees; vertices split where faces meet more sharply (default 20)")
     b.add_argument("--area-threshold", type=_positive, help="smallest element area in m^2 (default: no bound)")
@@ -87,7 +90,7 @@ def _cmd_bake(args) -> int:
         key: getattr(args, key)
         for key in ("method", "max_edge", "tolerance", "max_shots", "max_subsource_power", "max_subsource_edge",
                     "near_distance", "crease_angle", "area_threshold", "visibility", "hemicube_resolution",
-                    "subdivision", "penumbra_tolerance")
+                    "subdivision", "penumbra", "penumbra_tolerance")
     }
     from .progress import bake_progress, closing_after
 

@@ -30,7 +30,8 @@ import numpy as np
 from .accel import BSPTree, build_bsp
 from .errors import SolverError
 from .kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
-from .kernels.shoot import (PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, count_front, flag_neighbours, gather_to_elements, node_unshot, refine_penumbrae,
+from .kernels.shoot import (PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae,
+                            count_front, flag_neighbours, gather_to_elements, node_unshot, refine_penumbrae,
                             select_subsources, shoot, shoot_hemicubes)
 from .meshing import LUMINANCE, ReceiverMesh, build_receiver_mesh
 from .scene import FACE_KIND_LIGHT, Scene
@@ -42,6 +43,9 @@ VISIBILITY_METHODS = ("rays", "hemicube+rays", "auto")
 
 #: values of ``Settings.subdivision``
 SUBDIVISION_METHODS = ("uniform", "adaptive")
+
+#: values of ``Settings.penumbra``
+PENUMBRA_METHODS = ("exact", "sampled", "off")
 
 #: values of ``Settings.method``: the whole-solver form-factor methods (radiosity_usd/methods.py)
 SOLVER_METHODS = ("hybrid", "hemicube", "wallace")
@@ -70,15 +74,23 @@ class Settings:
     near_distance: float = 1.0
     """Normalised distance (distance / sqrt(area)) below which a subsource is split
     further for that receiver (thesis §3.4 ii uses 0.3 for the hemicube)."""
-    penumbra_tolerance: float = 0.0
-    """Where a vertex sees some of a shot's subsources and not others, a penumbra,
-    each subsource on the shadow's edge is tested at its centre and corners and
-    cut into four where they disagree, while a piece's form factor is above this
-    share of the vertex's unoccluded form factor from the shot (thesis §3.4:
-    subsources small where a shadow edge crosses them).  0 (default): one ray per
-    subsource.  0.002 puts the partial-blocking scenes of tests/test_methods.py
-    within 1 % (mean 0.05 to 0.12 %) at 15 to 30 times the rays on the furniture
-    room (docs/speed_accuracy.md)."""
+    penumbra: str = "exact"
+    """What a vertex in the penumbra of a light's shot gets (``PENUMBRA_METHODS``).
+    A vertex is in a penumbra when some of the shot's subsources are visible
+    from it and some blocked (one ray each); it and two rings of its mesh
+    neighbours are then redone: ``"exact"`` (default) each subsource's visible part found by
+    clipping the occluders between it and the vertex
+    (radiosity_usd/kernels/shadow_clip.py), Baum's formula on it; ``"sampled"``
+    each subsource on the shadow's edge tested at points and cut into pieces;
+    ``"off"`` one ray per subsource, whole or nothing.  The shots of patches that
+    do not emit (reflectors: many, dim, with soft shadows) always take one ray
+    per subsource.  docs/speed_accuracy.md has the error and the cost of each."""
+    penumbra_tolerance: float = 0.005
+    """The error a penumbra vertex may keep per shot, as a share of what it
+    receives.  ``"exact"``: the subsources that would bring least, together at
+    most this share, keep one ray; ``"sampled"``: a piece on a shadow's edge is
+    cut into four while its form factor is above this share (thesis §3.4:
+    subsources small where a shadow edge crosses them)."""
     crease_angle: float = 20.0
     """Degrees; vertices are split where faces meet at a larger angle."""
     ray_epsilon: float | None = None
@@ -127,8 +139,10 @@ class Settings:
             raise SolverError(f"setting area_threshold must be a positive area in m^2, got {s.area_threshold!r}")
         if not (0 < s.tolerance < 1):
             raise SolverError(f"setting tolerance must lie in (0, 1), got {s.tolerance!r}")
-        if not (math.isfinite(s.penumbra_tolerance) and 0 <= s.penumbra_tolerance < 1):
-            raise SolverError(f"setting penumbra_tolerance must lie in [0, 1), got {s.penumbra_tolerance!r}")
+        if not (math.isfinite(s.penumbra_tolerance) and 0 < s.penumbra_tolerance < 1):
+            raise SolverError(f"setting penumbra_tolerance must lie in (0, 1), got {s.penumbra_tolerance!r}")
+        if s.penumbra not in PENUMBRA_METHODS:
+            raise SolverError(f"setting penumbra must be one of {', '.join(PENUMBRA_METHODS)}, got {s.penumbra!r}")
         if s.subdivision not in SUBDIVISION_METHODS:
             raise SolverError(f"setting subdivision must be one of {', '.join(SUBDIVISION_METHODS)}, got {s.subdivision!r}")
         if s.method not in SOLVER_METHODS:
@@ -347,10 +361,15 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     rays = np.zeros(V, np.int64)
     mixed = np.zeros(V, np.int8)
     n_penumbra = 0
+    clips = np.zeros(V, np.int64)
+    clip_fallbacks = np.zeros(V, np.int64)
     node_u = np.zeros((mesh.node_area.shape[0], 3))
     subs = np.empty(max(1, mesh.node_area.shape[0]), np.int32)
     lum = LUMINANCE.copy()
     patch_start = mesh.patch_leaf_start.astype(np.int64)
+    # the patches that emit: their shots get the penumbra treatment
+    lights = (np.add.reduceat(mesh.element_emission.max(axis=1), patch_start) > 0
+              if patch_start.size else np.zeros(0, bool))
     elem_power = mesh.element_area * (unshot @ lum)
     emitted = float(elem_power.sum())
     stats = dict(shots=0, rays=0, subsources=0, emitted_power_w=emitted, residual=0.0, converged=True,
@@ -442,18 +461,31 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
                 *packed,
                 d_rad, rays, mixed,
             )
-        if settings.penumbra_tolerance > 0:
-            # both modes flag the same vertices (equal visibility), so this keeps them equal
-            flag_neighbours(mesh.element_vertices, mixed)
-            refine_penumbrae(
-                vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
-                mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
-                mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
-                subs, k, near2, settings.ray_epsilon, float(settings.penumbra_tolerance), PENUMBRA_MAX_DEPTH,
-                PENUMBRA_BISECT, PENUMBRA_REACH,
-                *packed, lum, received,
-                mixed, d_rad, rays,
-            )
+        l0, l1 = int(mesh.patch_leaf_start[p]), int(mesh.patch_leaf_stop[p])
+        if settings.penumbra != "off" and lights[p]:
+            # a light's shot (docs/speed_accuracy.md: the reflectors' shots, many and dim, keep
+            # one ray per subsource); both modes flag the same vertices (equal visibility), so
+            # this keeps them equal
+            flag_neighbours(mesh.element_vertices, mixed, PENUMBRA_RINGS)
+            if settings.penumbra == "exact":
+                clip_penumbrae(
+                    vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
+                    mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
+                    mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
+                    subs, k, near2, settings.ray_epsilon, float(settings.penumbra_tolerance),
+                    *packed, lum, received,
+                    mixed, d_rad, rays, clips, clip_fallbacks,
+                )
+            else:
+                refine_penumbrae(
+                    vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
+                    mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
+                    mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
+                    subs, k, near2, settings.ray_epsilon, float(settings.penumbra_tolerance), PENUMBRA_MAX_DEPTH,
+                    PENUMBRA_BISECT, PENUMBRA_REACH,
+                    *packed, lum, received,
+                    mixed, d_rad, rays,
+                )
             n_penumbra += int(np.count_nonzero(mixed))
         dt = time.perf_counter() - t0
         t_vis += dt
@@ -463,7 +495,6 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             measured[i] += dt
             expected[i] += c_hc if use_hc else c_rays
             scale[i] = measured[i] / expected[i] if expected[i] > 0 else 1.0
-        l0, l1 = int(mesh.patch_leaf_start[p]), int(mesh.patch_leaf_stop[p])
         unshot[l0:l1] = 0.0
         gather_to_elements(mesh.element_vertices, d_rad, unshot)
         received += d_rad
@@ -478,7 +509,8 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     if not np.all(np.isfinite(received)) or np.any(received < 0):
         raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
     stats.update(shots=shots, rays=total_rays, subsources=total_subs, residual=residual,
-                 time_receive_s=t_vis, penumbra_vertex_shots=n_penumbra)
+                 time_receive_s=t_vis, penumbra_vertex_shots=n_penumbra,
+                 penumbra_clips=int(clips.sum()), penumbra_clip_fallbacks=int(clip_fallbacks.sum()))
     if mode != "rays":
         stats.update(hemicube_shots=hc_shots, pretest_visible=int(hc_count[2]),
                      pretest_invisible=int(hc_count[1]), pretest_ambiguous=int(hc_count[0]),

@@ -335,6 +335,7 @@ PLACES = {
 #: the methods as run at every place (hemicube at the §3.4-breaking resolution 16 too)
 PLACE_METHODS = {
     "hybrid": dict(method="hybrid"),
+    "hybrid, penumbra off": dict(method="hybrid", penumbra="off"),
     "hybrid, hemicube+rays R=16": dict(method="hybrid", visibility="hemicube+rays", hemicube_resolution=16),
     "hemicube R=16": dict(method="hemicube", hemicube_resolution=16),
     "wallace": dict(method="wallace"),
@@ -342,7 +343,8 @@ PLACE_METHODS = {
 #: also in the slow run that prints the table of docs/speed_accuracy.md
 PLACE_METHODS_SLOW = dict(PLACE_METHODS, **{"hemicube R=64": dict(method="hemicube", hemicube_resolution=64),
                                              "wallace N=64": dict(method="wallace", disks=64),
-                                             "hybrid, penumbra 0.005": dict(method="hybrid", penumbra_tolerance=0.005)})
+                                             "hybrid, penumbra sampled 0.005": dict(method="hybrid", penumbra="sampled",
+                                                                                     penumbra_tolerance=0.005)})
 
 
 #: element edge at the failure places (m)
@@ -402,23 +404,29 @@ def test_hybrid_default_is_exact_without_blocking(place_table, place):
 
 
 @pytest.mark.parametrize("place", ["partial blocking", "shifted blocking"])
-def test_hybrid_under_partial_blocking(place_table, place):
-    # visibility is one ray per subsource: a subsource in the penumbra counts all or nothing.
-    # The 1 % of the issue is NOT met by the default (penumbra_tolerance 0; with 0.005 it is,
-    # test_penumbra_refinement_meets_one_percent_under_partial_blocking; docs/speed_accuracy.md)
-    mean, mx, _ = place_table[place, "hybrid"]
-    assert mean < 0.06 and mx < 0.45
-    # the hemicube pre-test at R = 16 changes nothing: it only decides pairs it is sure of
-    m2, x2, _ = place_table[place, "hybrid, hemicube+rays R=16"]
-    assert m2 == pytest.approx(mean, rel=1e-9) and x2 == pytest.approx(mx, rel=1e-9)
+def test_hybrid_default_meets_one_percent_under_partial_blocking(place_table, place):
+    # the default (penumbra "exact"): where one ray per subsource sees some of the shot's
+    # subsources and not others, the vertex and two rings of its neighbours get the visible part of
+    # every subsource by clipping (kernels/shadow_clip.py); the reference is tests/exact_reference.py
+    mean, mx, sol = place_table[place, "hybrid"]
+    assert mx < 0.01 and mean < 0.002, (mean, mx)
+    assert sol.stats["penumbra_vertex_shots"] > 0 and sol.stats["penumbra_clip_fallbacks"] == 0
+    # one ray per subsource (penumbra off) counts a subsource in the penumbra all or nothing
+    m0, x0, _ = place_table[place, "hybrid, penumbra off"]
+    assert m0 > 0.02 and x0 > 0.1, (m0, x0)
+    # the hemicube pre-test at R = 16 changes nothing: it only decides pairs it is sure of, and
+    # flags the same penumbra vertices
+    _, _, sol2 = place_table[place, "hybrid, hemicube+rays R=16"]
+    np.testing.assert_array_equal(sol2.radiosity, sol.radiosity)
 
 
-def test_hybrid_meets_one_percent_under_blocking_with_finer_subsources(tmp_path_factory):
+def test_one_ray_per_subsource_meets_one_percent_under_blocking_with_finer_subsources(tmp_path_factory):
+    # penumbra "off": finer subsources are the only way to a smaller error
     scene, blocker = place_blocker(tmp_path_factory)
     # the guidelines' power share down to 0.2 %, then every element its own subsource
     errs = []
     for kw in (dict(), dict(max_subsource_power=0.002), dict(max_subsource_power=0.0005, max_subsource_edge=1e-9)):
-        _, rel = place_errors(scene, blocker, dict(method="hybrid", **kw), PLACE_EDGE)
+        _, rel = place_errors(scene, blocker, dict(method="hybrid", penumbra="off", **kw), PLACE_EDGE)
         errs.append((rel.mean(), rel.max()))
     assert errs[0][0] > errs[1][0] > errs[2][0]
     assert errs[2][0] < 0.01 and errs[2][1] < 0.02
@@ -429,17 +437,19 @@ PENUMBRA_TOLERANCE = 0.005
 
 
 @pytest.mark.parametrize("shift", [0.0, 0.25], ids=["partial blocking", "shifted blocking"])
-def test_penumbra_refinement_meets_one_percent_under_partial_blocking(tmp_path_factory, shift):
+def test_sampled_penumbra_refinement_meets_one_percent_under_partial_blocking(tmp_path_factory, shift):
     # subsources on the shadow's edge cut where their visibility is partial (kernels/shoot.py
     # refine_penumbrae): every receiving vertex within 1 % of the exact clipped answer
     scene, blocker = place_blocker(tmp_path_factory, shift)
-    _, coarse = place_errors(scene, blocker, dict(method="hybrid"), PLACE_EDGE)
-    sol, rel = place_errors(scene, blocker, dict(method="hybrid", penumbra_tolerance=PENUMBRA_TOLERANCE), PLACE_EDGE)
+    _, coarse = place_errors(scene, blocker, dict(method="hybrid", penumbra="off"), PLACE_EDGE)
+    sol, rel = place_errors(scene, blocker, dict(method="hybrid", penumbra="sampled",
+                                                 penumbra_tolerance=PENUMBRA_TOLERANCE), PLACE_EDGE)
     assert rel.max() < 0.01 and rel.mean() < 0.002, (rel.mean(), rel.max())
     assert coarse.max() > 0.1  # one ray per subsource is far off here, so the test can tell
     assert sol.stats["penumbra_vertex_shots"] > 0
     # the hemicube pre-test flags the same penumbra vertices, so the answer is the same
-    sol2, rel2 = place_errors(scene, blocker, dict(method="hybrid", penumbra_tolerance=PENUMBRA_TOLERANCE,
+    sol2, rel2 = place_errors(scene, blocker, dict(method="hybrid", penumbra="sampled",
+                                                   penumbra_tolerance=PENUMBRA_TOLERANCE,
                                                    visibility="hemicube+rays", hemicube_resolution=16), PLACE_EDGE)
     np.testing.assert_array_equal(sol2.radiosity, sol.radiosity)
 
@@ -487,11 +497,13 @@ def test_penumbra_form_factor_converges_to_brute_force_and_is_exact_when_unblock
     assert f == pytest.approx(unblocked, rel=1e-5)  # Baum's formula adds up over the pieces
 
 
-def test_penumbra_tolerance_is_validated():
+def test_penumbra_settings_are_validated():
     scene, _ = PLACES["near (distance 0.1)"]()
-    for bad in (-0.1, 1.0, float("nan")):
+    for bad in (-0.1, 0.0, 1.0, float("nan")):
         with pytest.raises(SolverError, match="penumbra_tolerance"):
             Settings(penumbra_tolerance=bad).resolved(scene)
+    with pytest.raises(SolverError, match="penumbra must be one of exact, sampled, off"):
+        Settings(penumbra="clipped").resolved(scene)
 
 
 @pytest.mark.slow

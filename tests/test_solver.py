@@ -79,8 +79,9 @@ def blocker_room():
 
 def test_converged_solution_equals_dense_solve_with_the_same_form_factors():
     scene = blocker_room()
-    # subsources = elements: no power or length grouping
-    settings = Settings(max_edge=0.6, tolerance=1e-13, max_subsource_edge=1e-9)
+    # subsources = elements: no power or length grouping; one centre ray per pair, as K below
+    # (penumbra "off"; the exact penumbra clip is checked in tests/test_shadow_clip.py)
+    settings = Settings(max_edge=0.6, tolerance=1e-13, max_subsource_edge=1e-9, penumbra="off")
     sol = solve(scene, settings)
     m = sol.mesh
     V, E = m.n_vertices, m.n_elements

@@ -12,7 +12,7 @@ Two steps, kept apart so the CLI can record where every value came from:
 Keys (the snake_case of the schema's camelCase attribute names, see
 :data:`SETTINGS_ATTRIBUTES`): ``method``, ``tolerance``, ``max_shots``,
 ``max_edge``, ``max_subsource_power``, ``max_subsource_edge``,
-``near_distance``, ``penumbra_tolerance``, ``crease_angle``, ``ray_epsilon``, ``bsp_seed``,
+``near_distance``, ``penumbra``, ``penumbra_tolerance``, ``crease_angle``, ``ray_epsilon``, ``bsp_seed``,
 ``visibility``, ``subdivision``, ``hemicube_resolution``, ``hemicube_visible_radius``,
 ``area_threshold``, ``form_factor_threshold`` and ``flatten``.  Units are the
 solver's: lengths in metres, areas in square metres (whatever the stage's
@@ -81,7 +81,7 @@ def settings_defaults() -> dict:
 
 
 def allowed_tokens(key: str) -> tuple[str, ...]:
-    """The schema's ``allowedTokens`` of a token setting (``method``, ``visibility``)."""
+    """The schema's ``allowedTokens`` of a token setting (``method``, ``visibility``, ...)."""
     d = _definition()
     for name in d.GetPropertyNames():
         if _snake(name) == key:
@@ -206,7 +206,7 @@ def check_setting(key: str, value, where: str):
     if key not in _ATTRIBUTE_OF:
         raise SchemaError(f"{where}: unknown setting {key!r} (known: {', '.join(sorted(_ATTRIBUTE_OF))})")
 
-    if key in ("method", "visibility", "subdivision"):
+    if key in ("method", "visibility", "subdivision", "penumbra"):
         tokens = allowed_tokens(key)
         if not isinstance(value, str) or str(value) not in tokens:
             raise bad(f"one of {', '.join(tokens)}")
@@ -252,6 +252,6 @@ def check_setting(key: str, value, where: str):
         raise bad("a positive area in square metres")
     if key == "near_distance" and not v > 0:
         raise bad("a positive normalised distance")
-    if key == "penumbra_tolerance" and not 0 <= v < 1:
-        raise bad("in [0, 1)")
+    if key == "penumbra_tolerance" and not 0 < v < 1:
+        raise bad("in (0, 1)")
     return v

@@ -20,6 +20,8 @@ from ._jit import njit, pjit, prange
 from .bsp import bsp_occluded_packed
 from .formfactor import MAX_POLY, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
+from .shadow_clip import make_work as make_clip_work
+from .shadow_clip import visible_form_factor
 
 #: largest subsource elongation, thesis §3.4 ("aspect ratio between 1/2 and 2"): a
 #: triangle's L^2 / 2A (longest edge over the height on it) is (r^2 + 1) / r for the
@@ -382,6 +384,9 @@ PENUMBRA_MAX_DEPTH = 8
 PENUMBRA_BISECT = 6
 
 #: corner samples of a penumbra triangle sit this fraction of the way to its centroid,
+#: rings of mesh neighbours around a penumbra vertex redone with it (flag_neighbours)
+PENUMBRA_RINGS = 2
+
 #: so that a ray from a corner does not graze geometry the source touches
 CORNER_INSET = 0.01
 
@@ -625,6 +630,20 @@ def _leaf_subsources(n0, node_pts, node_nrm, node_cen, node_area, node_child_sta
     return out, k
 
 
+@njit
+def _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
+                   node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack):
+    """The leaf subsources of a shot's ``subs[:n_subs]`` for vertex p (:func:`_leaf_subsources`
+    of each) and their count."""
+    leaves = np.empty(max(64, 4 * n_subs), np.int32)
+    k = 0
+    for si in range(n_subs):
+        leaves, k = _leaf_subsources(subs[si], node_pts, node_nrm, node_cen, node_area, node_child_start,
+                                     node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len,
+                                     stack, leaves, k)
+    return leaves, k
+
+
 @pjit
 def refine_penumbrae(vpos, vnrm, vrho, vrecv,
                      node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children,
@@ -634,7 +653,7 @@ def refine_penumbrae(vpos, vnrm, vrho, vrecv,
     """Redo the shot for the ``flagged`` vertices: 1, a penumbra (some subsources
     visible, some blocked); 2, next to one.  The subsources of :func:`shoot`'s
     walk near one of the other visibility lie on the shadow's edge (all of them
-    for a vertex flagged 2); each of those gets its visible part from
+    for a vertex flagged 2 or more); each of those gets its visible part from
     :func:`penumbra_form_factor` instead of one ray, cut while a piece would
     bring more than ``tolerance`` of what the vertex receives (``received``,
     reflectance applied, from the shots before, plus this shot's one-ray
@@ -659,12 +678,8 @@ def refine_penumbrae(vpos, vnrm, vrho, vrecv,
         px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
         nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
         # the shot's leaf subsources for this vertex, and its unoccluded form factor from them
-        leaves = np.empty(max(64, 4 * n_subs), np.int32)
-        k = 0
-        for si in range(n_subs):
-            leaves, k = _leaf_subsources(subs[si], node_pts, node_nrm, node_cen, node_area, node_child_start,
-                                 node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len,
-                                 stack, leaves, k)
+        leaves, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
+                                   node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack)
         # each leaf's centre ray (as in shoot), form factor, centroid and reach
         vis_c = np.empty(k, np.bool_)
         f_leaf = np.empty(k)
@@ -704,7 +719,7 @@ def refine_penumbrae(vpos, vnrm, vrho, vrecv,
         for i in range(k):
             n = leaves[i]
             # a leaf on the shadow's edge has a leaf of the other visibility near it
-            edge = flagged[v] == 2
+            edge = flagged[v] >= 2
             for j in range(k if not edge else 0):
                 if vis_c[j] != vis_c[i]:
                     m = leaves[j]
@@ -737,15 +752,111 @@ def refine_penumbrae(vpos, vnrm, vrho, vrecv,
 
 
 @njit
-def flag_neighbours(elem_vertices, mixed):
-    """Mark with 2 the vertices that share an element with a penumbra vertex
-    (``mixed[v] == 1``) without being one: all their subsources' centres may be
-    visible while a corner of one is not."""
-    for e in range(elem_vertices.shape[0]):
-        a = elem_vertices[e, 0]
-        b = elem_vertices[e, 1]
-        c = elem_vertices[e, 2]
-        if mixed[a] == 1 or mixed[b] == 1 or mixed[c] == 1:
-            for w in (a, b, c):
-                if mixed[w] == 0:
-                    mixed[w] = 2
+def flag_neighbours(elem_vertices, mixed, rings):
+    """Mark the vertices within ``rings`` elements of a penumbra vertex
+    (``mixed[v] == 1``) without being one with 2 (the first ring), 3 (the
+    second), ...: all their subsources' centres may be visible (or all
+    blocked) while a corner of one is not."""
+    for r in range(1, rings + 1):
+        for e in range(elem_vertices.shape[0]):
+            a = elem_vertices[e, 0]
+            b = elem_vertices[e, 1]
+            c = elem_vertices[e, 2]
+            if mixed[a] == r or mixed[b] == r or mixed[c] == r:
+                for w in (a, b, c):
+                    if mixed[w] == 0:
+                        mixed[w] = r + 1
+
+
+@pjit
+def clip_penumbrae(vpos, vnrm, vrho, vrecv,
+                   node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children,
+                   node_unshot_, subs, n_subs, near2, eps_len, tolerance,
+                   b_plane, b_link, b_tris, b_data, lum, received,
+                   flagged, d_rad, rays, clips, fallbacks):
+    """Redo the shot for the ``flagged`` vertices (1, a penumbra: some
+    subsources visible, some blocked; 2 and up, near one) with the visible part
+    of each leaf subsource of :func:`shoot`'s walk for the vertex
+    (:func:`radiosity_usd.kernels.shadow_clip.visible_form_factor`: the
+    occluders in the tetrahedron vertex-subsource, projected onto the
+    subsource and subtracted, Baum's formula on the rest).
+
+    The leaves that would bring least, together at most ``tolerance`` of what
+    the vertex receives (``received`` from the shots before plus this shot's
+    one-ray estimate ``d_rad``, both with reflectance applied; weighed by the
+    ``lum`` luminance), keep one ray at their centre, as in :func:`shoot`: the
+    error of a leaf is at most what it brings.  So a light's shot is clipped
+    wherever it matters and the many dim leaves of a reflector's shot cost a
+    ray each.  Overwrites ``d_rad[v]`` for the flagged vertices; adds the rays
+    to ``rays[v]``, the occluders clipped to ``clips[v]`` and the leaves whose
+    buffers overflowed (which keep their ray) to ``fallbacks[v]``."""
+    V = vpos.shape[0]
+    for v in prange(V):
+        if not flagged[v] or not vrecv[v]:
+            continue
+        rho_lum = lum[0] * vrho[v, 0] + lum[1] * vrho[v, 1] + lum[2] * vrho[v, 2]
+        if rho_lum <= 0.0:
+            continue  # black: receives nothing whatever it sees
+        work = make_clip_work()
+        tri = np.empty((3, 3))
+        ff_work = np.empty((MAX_POLY, 3))
+        stack = np.empty(STACK, np.int32)
+        px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
+        nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
+        leaves, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
+                                   node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack)
+        # each leaf's unoccluded form factor and what it would bring (luminance)
+        f_leaf = np.empty(k)
+        bring = np.empty(k)
+        for i in range(k):
+            f_leaf[i] = subsource_form_factor(node_pts, leaves[i], px, py, pz, nx, ny, nz, tri, ff_work)
+            n = leaves[i]
+            bring[i] = f_leaf[i] * (lum[0] * node_unshot_[n, 0] + lum[1] * node_unshot_[n, 1]
+                                    + lum[2] * node_unshot_[n, 2])
+        j_ref = (lum[0] * (received[v, 0] + d_rad[v, 0]) + lum[1] * (received[v, 1] + d_rad[v, 1])
+                 + lum[2] * (received[v, 2] + d_rad[v, 2])) / rho_lum
+        budget = tolerance * j_ref
+        order = np.argsort(bring)
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        nc = 0
+        nf = 0
+        nr = 0
+        spent = 0.0
+        for oi in range(k):
+            i = order[oi]
+            n = leaves[i]
+            f = f_leaf[i]
+            if f <= 0.0:
+                continue
+            ray = spent + bring[i] <= budget
+            if ray:
+                spent += bring[i]
+            else:
+                for q in range(3):
+                    tri[q, 0] = node_pts[n, q, 0]
+                    tri[q, 1] = node_pts[n, q, 1]
+                    tri[q, 2] = node_pts[n, q, 2]
+                fv, c = visible_form_factor(tri, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data,
+                                            work)
+                nc += c
+                if fv < 0.0:
+                    nf += 1  # a buffer overflowed: one ray
+                    ray = True
+                else:
+                    f = fv
+            if ray:
+                nr += 1
+                if not _segment_visible(node_cen[n, 0], node_cen[n, 1], node_cen[n, 2], px, py, pz, eps_len,
+                                        b_plane, b_link, b_tris, b_data):
+                    f = 0.0
+            a0 += f * node_unshot_[n, 0]
+            a1 += f * node_unshot_[n, 1]
+            a2 += f * node_unshot_[n, 2]
+        d_rad[v, 0] = vrho[v, 0] * a0
+        d_rad[v, 1] = vrho[v, 1] * a1
+        d_rad[v, 2] = vrho[v, 2] * a2
+        rays[v] += nr
+        clips[v] += nc
+        fallbacks[v] += nf

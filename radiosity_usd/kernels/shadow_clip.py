@@ -1,0 +1,422 @@
+"""Exact visible part of a subsource seen from a receiving vertex (thesis ch. 5, per point).
+
+From a point p, an occluder hides the part of a subsource triangle S that its
+central projection onto S's plane covers.  :func:`visible_form_factor` finds
+every scene triangle that meets the tetrahedron (p, S) by walking the BSP tree
+(:func:`tetra_occluders`), clips each to the tetrahedron, projects it from p
+onto S's plane and subtracts it from the visible fragments of S (convex
+polygons, cut along the projected triangle's edges), then sums Baum's formula
+(Eq. 3) over what is left.  No sampling: the answer is exact up to rounding,
+and only the dropped slivers (below ``SLIVER_REL`` of S's area) and the
+margins at both ends (occluders within ``NEAR_REL`` of the height of p over
+S's plane from p or from that plane are ignored, as a ray ignores hits within
+``eps_len`` of its ends) differ from the true visible part.
+
+The solver uses it where one ray per subsource is not enough: at the vertices
+of a shot's penumbrae (:func:`radiosity_usd.kernels.shoot.clip_penumbrae`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from ._jit import njit
+from .bsp import SLAB_REL_TOL
+from .formfactor import point_polygon_form_factor
+from .shadow import _clip_keep_inside
+
+#: candidate occluders one tetrahedron may collect; more: the caller falls back
+MAX_CANDIDATES = 64
+
+#: visible fragments of one subsource, and vertices per fragment
+MAX_FRAGMENTS = 256
+FRAGMENT_VERTICES = 24
+
+#: distances to a shadow edge below this share of the subsource's size count as on it
+LINE_REL = 1e-10
+
+#: the tetrahedron vertex-subsource is cut short by this share of its height at
+#: both ends: occluders nearer than that to the vertex or to the subsource's
+#: plane do not count (a ray ignores hits within eps_len of its ends)
+NEAR_REL = 1e-6
+
+#: fragments and projected occluders below this share of the subsource's area are dropped
+SLIVER_REL = 1e-12
+
+
+@njit
+def tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stack, cand, pts):
+    """Scene triangles (rows of the packed BSP's ``tri_data``) that may meet
+    the tetrahedron (p, s[0], s[1], s[2]) cut short by ``NEAR_REL`` of its
+    height at both ends (``planes`` (5, 4), inside ``a x + b y + c z < w``), into
+    ``cand`` without repeats: those stored in the BSP nodes it reaches and not
+    wholly outside one of its planes.  Returns their count, or -1 when
+    ``cand`` or ``stack`` is too small.
+    A node's own triangles lie in its plane, so they are listed only where the
+    tetrahedron meets the plane (as a ray tests them only where it crosses it).
+    Cutting the ends keeps the receiver's plane and the source's plane, which
+    the whole tetrahedron touches, from sending the walk down both sides."""
+    if b_plane.shape[0] == 0:
+        return 0
+    # the six corners of the cut tetrahedron, into pts (6, 3)
+    big = abs(px) + abs(py) + abs(pz)
+    for q in range(3):
+        big = max(big, abs(s[q, 0]) + abs(s[q, 1]) + abs(s[q, 2]))
+        pts[q, 0] = px + NEAR_REL * (s[q, 0] - px)
+        pts[q, 1] = py + NEAR_REL * (s[q, 1] - py)
+        pts[q, 2] = pz + NEAR_REL * (s[q, 2] - pz)
+        pts[3 + q, 0] = s[q, 0] + NEAR_REL * (px - s[q, 0])
+        pts[3 + q, 1] = s[q, 1] + NEAR_REL * (py - s[q, 1])
+        pts[3 + q, 2] = s[q, 2] + NEAR_REL * (pz - s[q, 2])
+    n_c = 0
+    sp = 0
+    node = 0
+    while True:
+        if node < 0:
+            if sp == 0:
+                return n_c
+            sp -= 1
+            node = stack[sp]
+            continue
+        nx = b_plane[node, 0]
+        ny = b_plane[node, 1]
+        nz = b_plane[node, 2]
+        w = b_plane[node, 3]
+        slack = SLAB_REL_TOL * (abs(w) + big)
+        n_pos = 0
+        n_neg = 0
+        for q in range(6):
+            d = nx * pts[q, 0] + ny * pts[q, 1] + nz * pts[q, 2] - w
+            if d > slack:
+                n_pos += 1
+            elif d < -slack:
+                n_neg += 1
+        front = b_link[node, 0]
+        back = b_link[node, 1]
+        if n_pos == 6:
+            node = front
+            continue
+        if n_neg == 6:
+            node = back
+            continue
+        first = b_link[node, 2]
+        for j in range(first, first + b_link[node, 3]):
+            t = b_tris[j]
+            # a triangle with all corners outside one plane misses the tetrahedron
+            apart = False
+            for pl in range(5):
+                a = planes[pl, 0]
+                b = planes[pl, 1]
+                c = planes[pl, 2]
+                lim = planes[pl, 3]
+                x0 = b_data[t, 0]
+                y0 = b_data[t, 1]
+                z0 = b_data[t, 2]
+                d0 = a * x0 + b * y0 + c * z0
+                if (d0 >= lim and d0 + a * b_data[t, 3] + b * b_data[t, 4] + c * b_data[t, 5] >= lim
+                        and d0 + a * b_data[t, 6] + b * b_data[t, 7] + c * b_data[t, 8] >= lim):
+                    apart = True
+                    break
+            if apart:
+                continue
+            seen = False
+            for i in range(n_c):
+                if cand[i] == t:
+                    seen = True
+                    break
+            if not seen:
+                if n_c == cand.shape[0]:
+                    return -1
+                cand[n_c] = t
+                n_c += 1
+        if back >= 0:
+            if sp == stack.shape[0]:
+                return -1
+            stack[sp] = back
+            sp += 1
+        node = front
+
+
+@njit
+def _split_by_line(src, n, ax, ay, ex, ey, keep_left, out):
+    """The part of convex polygon ``src[:n]`` (2D) left (``keep_left``) or right
+    of the line through a with direction e; returns its vertex count."""
+    m = 0
+    for i in range(n):
+        j = (i + 1) % n
+        di = ex * (src[i, 1] - ay) - ey * (src[i, 0] - ax)
+        dj = ex * (src[j, 1] - ay) - ey * (src[j, 0] - ax)
+        if not keep_left:
+            di = -di
+            dj = -dj
+        if di >= 0.0:
+            out[m, 0] = src[i, 0]
+            out[m, 1] = src[i, 1]
+            m += 1
+        if (di >= 0.0) != (dj >= 0.0):
+            t = di / (di - dj)
+            out[m, 0] = src[i, 0] + t * (src[j, 0] - src[i, 0])
+            out[m, 1] = src[i, 1] + t * (src[j, 1] - src[i, 1])
+            m += 1
+    return m
+
+
+@njit
+def _area2(poly, n):
+    """Twice the signed area of 2D polygon ``poly[:n]`` (counter-clockwise positive)."""
+    a = 0.0
+    for i in range(n):
+        j = (i + 1) % n
+        a += poly[i, 0] * poly[j, 1] - poly[j, 0] * poly[i, 1]
+    return a
+
+
+@njit
+def visible_form_factor(s, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data, work):
+    """Form factor from vertex p (unit normal n) to the part of triangle ``s``
+    (3, 3) that no scene triangle hides from p, and the number of occluders
+    clipped; the form factor is -1 when a fixed buffer was too small (the
+    caller then keeps its estimate).  ``work`` is a :func:`make_work` tuple.
+
+    Occluders count between ``NEAR_REL`` of p's height over S's plane above
+    that plane and below p, so S's own mesh and the receiver's own faces do not
+    hide S, as a ray ignores hits within ``eps_len`` of its ends."""
+    stack, cand, pts, planes, tri, poly_a, poly_b, frag, frag_n, nfrag, nfrag_n, cut, cut2, cut3, poly3, ff_work = work
+    # the source's frame: origin s0, in-plane axes u, v (S counter-clockwise), winding normal m
+    ux = s[1, 0] - s[0, 0]
+    uy = s[1, 1] - s[0, 1]
+    uz = s[1, 2] - s[0, 2]
+    wx = s[2, 0] - s[0, 0]
+    wy = s[2, 1] - s[0, 1]
+    wz = s[2, 2] - s[0, 2]
+    mx = uy * wz - uz * wy
+    my = uz * wx - ux * wz
+    mz = ux * wy - uy * wx
+    ml = math.sqrt(mx * mx + my * my + mz * mz)
+    ul = math.sqrt(ux * ux + uy * uy + uz * uz)
+    if ml <= 0.0 or ul <= 0.0:
+        return 0.0, 0
+    mx /= ml
+    my /= ml
+    mz /= ml
+    ux /= ul
+    uy /= ul
+    uz /= ul
+    vx = my * uz - mz * uy
+    vy = mz * ux - mx * uz
+    vz = mx * uy - my * ux
+    # heights over S's plane, measured towards p
+    hp = mx * (px - s[0, 0]) + my * (py - s[0, 1]) + mz * (pz - s[0, 2])
+    sgn = 1.0
+    if hp < 0.0:
+        sgn = -1.0
+        hp = -hp
+    for q in range(3):
+        tri[q, 0] = s[q, 0]
+        tri[q, 1] = s[q, 1]
+        tri[q, 2] = s[q, 2]
+    full = point_polygon_form_factor(tri, 3, px, py, pz, nx, ny, nz, ff_work)
+    if full <= 0.0 or hp <= eps_len:
+        return full, 0
+    # the tetrahedron's planes, inside a x + b y + c z < w: three sides through p, then
+    # S's plane raised and p's height lowered by NEAR_REL of p's height
+    for i in range(3):
+        a0 = s[i, 0] - px
+        a1 = s[i, 1] - py
+        a2 = s[i, 2] - pz
+        j = (i + 1) % 3
+        b0 = s[j, 0] - px
+        b1 = s[j, 1] - py
+        b2 = s[j, 2] - pz
+        c0 = a1 * b2 - a2 * b1
+        c1 = a2 * b0 - a0 * b2
+        c2 = a0 * b1 - a1 * b0
+        o = (i + 2) % 3
+        if c0 * (s[o, 0] - px) + c1 * (s[o, 1] - py) + c2 * (s[o, 2] - pz) > 0.0:
+            c0 = -c0
+            c1 = -c1
+            c2 = -c2
+        planes[i, 0] = c0
+        planes[i, 1] = c1
+        planes[i, 2] = c2
+        planes[i, 3] = c0 * px + c1 * py + c2 * pz
+    hx = sgn * mx
+    hy = sgn * my
+    hz = sgn * mz
+    h0 = hx * s[0, 0] + hy * s[0, 1] + hz * s[0, 2]
+    planes[3, 0] = -hx
+    planes[3, 1] = -hy
+    planes[3, 2] = -hz
+    planes[3, 3] = -(h0 + NEAR_REL * hp)
+    planes[4, 0] = hx
+    planes[4, 1] = hy
+    planes[4, 2] = hz
+    planes[4, 3] = h0 + hp - NEAR_REL * hp
+    n_c = tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stack, cand, pts)
+    if n_c < 0:
+        return -1.0, 0
+    if n_c == 0:
+        return full, 0
+    # S in its own frame, the one visible fragment to start with
+    frag_n[0] = 3
+    for q in range(3):
+        dx = s[q, 0] - s[0, 0]
+        dy = s[q, 1] - s[0, 1]
+        dz = s[q, 2] - s[0, 2]
+        frag[0, q, 0] = dx * ux + dy * uy + dz * uz
+        frag[0, q, 1] = dx * vx + dy * vy + dz * vz
+    area_s = 0.5 * _area2(frag[0], 3)
+    sliver = SLIVER_REL * area_s
+    # lengths below this are rounding (the subsource's size times LINE_REL)
+    lin_tol = LINE_REL * math.sqrt(area_s)
+    nf = 1
+    n_hit = 0
+    # p in the frame, for the projection x = p + t (q - p), t = hp / (hp - h(q))
+    rx = px - s[0, 0]
+    ry = py - s[0, 1]
+    rz = pz - s[0, 2]
+    pu = rx * ux + ry * uy + rz * uz
+    pv = rx * vx + ry * vy + rz * vz
+    for ci in range(n_c):
+        if nf == 0:
+            break
+        k = cand[ci]
+        for q in range(3):
+            poly_a[0, q] = b_data[k, q]
+            poly_a[1, q] = b_data[k, q] + b_data[k, 3 + q]
+            poly_a[2, q] = b_data[k, q] + b_data[k, 6 + q]
+        n_hit += 1
+        m = 3
+        src = poly_a
+        dst = poly_b
+        for pl in range(5):
+            m = _clip_keep_inside(src, m, planes[pl, 0], planes[pl, 1], planes[pl, 2], planes[pl, 3], dst)
+            src, dst = dst, src
+            if m < 3:
+                break
+        if m < 3:
+            continue
+        # project from p onto S's plane, in S's frame
+        for q in range(m):
+            qx = src[q, 0] - px
+            qy = src[q, 1] - py
+            qz = src[q, 2] - pz
+            hq = hx * src[q, 0] + hy * src[q, 1] + hz * src[q, 2] - h0
+            t = hp / (hp - hq)
+            cut[q, 0] = pu + t * (qx * ux + qy * uy + qz * uz)
+            cut[q, 1] = pv + t * (qx * vx + qy * vy + qz * vz)
+        a2 = _area2(cut, m)
+        if abs(a2) <= 2.0 * sliver:
+            continue
+        if a2 < 0.0:
+            for q in range(m // 2):
+                for c in range(2):
+                    tmp = cut[q, c]
+                    cut[q, c] = cut[m - 1 - q, c]
+                    cut[m - 1 - q, c] = tmp
+        # bounding box of the shadow, for a quick reject
+        lo0 = cut[0, 0]
+        hi0 = cut[0, 0]
+        lo1 = cut[0, 1]
+        hi1 = cut[0, 1]
+        for q in range(1, m):
+            lo0 = min(lo0, cut[q, 0])
+            hi0 = max(hi0, cut[q, 0])
+            lo1 = min(lo1, cut[q, 1])
+            hi1 = max(hi1, cut[q, 1])
+        # subtract the shadow from every fragment: what lies right of an edge is kept
+        # (visible), what is left of all edges is hidden
+        nn = 0
+        for f in range(nf):
+            fn = frag_n[f]
+            flo0 = frag[f, 0, 0]
+            fhi0 = flo0
+            flo1 = frag[f, 0, 1]
+            fhi1 = flo1
+            for q in range(1, fn):
+                flo0 = min(flo0, frag[f, q, 0])
+                fhi0 = max(fhi0, frag[f, q, 0])
+                flo1 = min(flo1, frag[f, q, 1])
+                fhi1 = max(fhi1, frag[f, q, 1])
+            if fhi0 <= lo0 or flo0 >= hi0 or fhi1 <= lo1 or flo1 >= hi1:
+                if nn == MAX_FRAGMENTS:
+                    return -1.0, n_hit
+                for q in range(fn):
+                    nfrag[nn, q, 0] = frag[f, q, 0]
+                    nfrag[nn, q, 1] = frag[f, q, 1]
+                nfrag_n[nn] = fn
+                nn += 1
+                continue
+            for q in range(fn):
+                cut2[q, 0] = frag[f, q, 0]
+                cut2[q, 1] = frag[f, q, 1]
+            rest = cut2
+            rest_n = fn
+            spare = cut3
+            for e in range(m):
+                g = (e + 1) % m
+                ax = cut[e, 0]
+                ay = cut[e, 1]
+                ex = cut[g, 0] - ax
+                ey = cut[g, 1] - ay
+                el = math.sqrt(ex * ex + ey * ey)
+                if el <= lin_tol:
+                    continue
+                # which side of the edge the fragment is on, within rounding
+                d_lo = np.inf
+                d_hi = -np.inf
+                for q in range(rest_n):
+                    dq = (ex * (rest[q, 1] - ay) - ey * (rest[q, 0] - ax)) / el
+                    d_lo = min(d_lo, dq)
+                    d_hi = max(d_hi, dq)
+                if d_lo >= -lin_tol:
+                    continue  # wholly on the shadow's side of this edge
+                if nn == MAX_FRAGMENTS or rest_n + 1 >= FRAGMENT_VERTICES:
+                    return -1.0, n_hit
+                if d_hi <= lin_tol:
+                    # wholly outside the shadow: visible as it is
+                    for q in range(rest_n):
+                        nfrag[nn, q, 0] = rest[q, 0]
+                        nfrag[nn, q, 1] = rest[q, 1]
+                    nfrag_n[nn] = rest_n
+                    nn += 1
+                    rest_n = 0
+                    break
+                k_out = _split_by_line(rest, rest_n, ax, ay, ex, ey, False, nfrag[nn])
+                if k_out >= 3 and abs(_area2(nfrag[nn], k_out)) > 2.0 * sliver:
+                    nfrag_n[nn] = k_out
+                    nn += 1
+                k_in = _split_by_line(rest, rest_n, ax, ay, ex, ey, True, spare)
+                if k_in < 3 or abs(_area2(spare, k_in)) <= 2.0 * sliver:
+                    rest_n = 0
+                    break
+                rest, spare = spare, rest
+                rest_n = k_in
+        nf = nn
+        frag, nfrag = nfrag, frag
+        frag_n, nfrag_n = nfrag_n, frag_n
+    total = 0.0
+    for f in range(nf):
+        fn = frag_n[f]
+        for q in range(fn):
+            a = frag[f, q, 0]
+            b = frag[f, q, 1]
+            poly3[q, 0] = s[0, 0] + a * ux + b * vx
+            poly3[q, 1] = s[0, 1] + a * uy + b * vy
+            poly3[q, 2] = s[0, 2] + a * uz + b * vz
+        total += point_polygon_form_factor(poly3, fn, px, py, pz, nx, ny, nz, ff_work)
+    return min(total, full), n_hit
+
+
+@njit
+def make_work():
+    """Scratch buffers of :func:`visible_form_factor` (one set per thread)."""
+    return (np.empty(128, np.int64), np.empty(MAX_CANDIDATES, np.int32), np.empty((6, 3)), np.empty((5, 4)), np.empty((3, 3)),
+            np.empty((16, 3)), np.empty((16, 3)),
+            np.empty((MAX_FRAGMENTS, FRAGMENT_VERTICES, 2)), np.empty(MAX_FRAGMENTS, np.int32),
+            np.empty((MAX_FRAGMENTS, FRAGMENT_VERTICES, 2)), np.empty(MAX_FRAGMENTS, np.int32),
+            np.empty((16, 2)), np.empty((FRAGMENT_VERTICES, 2)), np.empty((FRAGMENT_VERTICES, 2)),
+            np.empty((FRAGMENT_VERTICES, 3)),
+            np.empty((FRAGMENT_VERTICES + 1, 3)))

@@ -1,0 +1,145 @@
+"""The exact visible part of a subsource (radiosity_usd/kernels/shadow_clip.py) against brute force.
+
+The reference integrates the point-to-area kernel cos cos' / (pi r^2) over the
+source triangle with a midpoint rule (a folded N x N grid) and decides every
+sample's visibility with its own segment test against every occluder triangle
+(plane crossing, then edge signs: numpy, no BSP).  Its error is the rule's,
+about the shadow edges' length / N; the clip has none.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from exact_reference import visible_form_factors
+from radiosity_usd.accel import build_bsp
+from radiosity_usd.kernels.formfactor import point_polygon_form_factor
+from radiosity_usd.kernels.shadow_clip import make_work, visible_form_factor
+
+
+def brute_visible(S, p, n, tris, N=400):
+    """(visible, unoccluded) form factor from point p (normal n) to triangle S."""
+    g = (np.arange(N) + 0.5) / N
+    u, v = [a.ravel() for a in np.meshgrid(g, g)]
+    fold = u + v > 1
+    u = np.where(fold, 1 - u, u)
+    v = np.where(fold, 1 - v, v)
+    q = S[0] + u[:, None] * (S[1] - S[0]) + v[:, None] * (S[2] - S[0])
+    ns = np.cross(S[1] - S[0], S[2] - S[0])
+    area = 0.5 * np.linalg.norm(ns)
+    ns = ns / np.linalg.norm(ns)
+    d = p - q
+    r2 = (d * d).sum(1)
+    r = np.sqrt(r2)
+    k = np.clip(np.abs(d @ ns) / r, 0, None) * np.clip(-(d @ n) / r, 0, None) / (math.pi * r2) * area / q.shape[0]
+    blocked = np.zeros(q.shape[0], bool)
+    for a, b, c in tris:
+        m = np.cross(b - a, c - a)
+        den = d @ m
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = ((a - q) @ m) / den
+            x = q + t[:, None] * d
+            s1 = np.cross(b - a, x - a) @ m
+            s2 = np.cross(c - b, x - b) @ m
+            s3 = np.cross(a - c, x - c) @ m
+        inside = (s1 >= 0) & (s2 >= 0) & (s3 >= 0)
+        blocked |= inside & (t > 1e-9) & (t < 1 - 1e-9) & (den != 0)
+    return float(k[~blocked].sum()), float(k.sum())
+
+
+def clip(S, p, n, tris):
+    V = np.concatenate([np.asarray(t, float) for t in tris]) if tris else np.zeros((0, 3))
+    idx = np.arange(V.shape[0], dtype=np.int32).reshape(-1, 3)
+    packed = build_bsp(V, idx).packed() if len(tris) else build_bsp(np.zeros((3, 3)), np.zeros((0, 3), np.int32)).packed()
+    return visible_form_factor(np.ascontiguousarray(S, dtype=float), *p, *n, 1e-9, *packed, make_work())
+
+
+def unoccluded(S, p, n):
+    return point_polygon_form_factor(np.ascontiguousarray(S, dtype=float), 3, *p, *n, np.empty((8, 3)))
+
+
+def test_random_occluders_match_brute_force():
+    rng = np.random.default_rng(7)
+    shadowed = 0
+    for trial in range(24):
+        S = np.array([[0, 0, 0], [1, 0, 0], [0.2, 0.9, 0]], float) + rng.normal(0, 0.05, (3, 3))
+        if np.cross(S[1] - S[0], S[2] - S[0])[2] < 0:
+            S = S[[0, 2, 1]]
+        p = np.array([rng.uniform(-0.5, 1.5), rng.uniform(-0.5, 1.5), rng.uniform(0.5, 1.5)])
+        n = rng.normal(0, 0.3, 3)
+        n[2] = -1
+        n /= np.linalg.norm(n)
+        tris = []
+        for _ in range(int(rng.integers(1, 10))):
+            lam = rng.uniform(0.1, 0.9)
+            c = (1 - lam) * S.mean(0) + lam * p + rng.normal(0, 0.2, 3)
+            tris.append(c + rng.normal(0, rng.uniform(0.05, 0.3), (3, 3)))
+        f, _ = clip(S, p, n, tris)
+        fb, fu = brute_visible(S, p, n, tris)
+        # the rule errs by up to 7e-4 of fu here at N = 400 (3e-6 at N = 1600)
+        assert abs(f - fb) <= 2e-3 * fu, (trial, f, fb, fu)
+        assert abs(unoccluded(S, p, n) - fu) <= 5e-4 * fu  # the rule itself is that good
+        shadowed += fb < 0.9 * fu
+    assert shadowed >= 8  # the cases really are shadowed
+
+
+def test_a_square_blocker_of_two_triangles_matches_the_closed_form():
+    # the §3.3 scene: the blocker's diagonal is a shared edge, its two halves' shadows meet on it
+    src = np.array([[-0.5, -0.5, 0], [0.5, -0.5, 0], [0.5, 0.5, 0], [-0.5, 0.5, 0.0]])
+    blk = np.array([[-0.25, 0.25, 0.25], [0.25, 0.25, 0.25], [0.25, -0.25, 0.25], [-0.25, -0.25, 0.25]])
+    n = np.array([0.0, 0.0, -1.0])
+    halves = [blk[[0, 1, 2]], blk[[0, 2, 3]]]
+    rng = np.random.default_rng(3)
+    for p in np.concatenate([rng.uniform([-0.8, -0.8, 0.6], [0.8, 0.8, 1.4], (20, 3)),
+                             [[-0.1875, -0.5625, 1.0], [0.0, 0.0, 1.0]]]):
+        # the source cut into small triangles, as subsources are
+        total = 0.0
+        for i in range(4):
+            for j in range(4):
+                x0, y0 = -0.5 + 0.25 * i, -0.5 + 0.25 * j
+                a, b, c, d = ([x0, y0, 0], [x0 + 0.25, y0, 0], [x0 + 0.25, y0 + 0.25, 0], [x0, y0 + 0.25, 0])
+                total += clip(np.array([a, b, c]), p, n, halves)[0] + clip(np.array([a, c, d]), p, n, halves)[0]
+        exact = visible_form_factors(p[None], n[None], src, blk)[0]
+        assert total == pytest.approx(exact, rel=1e-9, abs=1e-12), p
+
+
+def test_unblocked_fully_blocked_and_out_of_the_way():
+    S = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]])
+    p = np.array([0.3, 0.3, 1.0])
+    n = np.array([0.0, 0.0, -1.0])
+    f0 = unoccluded(S, p, n)
+    assert clip(S, p, n, [])[0] == f0
+    # a triangle far larger than the shadow pyramid, between: nothing visible
+    big = np.array([[-5, -5, 0.5], [5, -5, 0.5], [0, 5, 0.5]])
+    assert clip(S, p, n, [big])[0] == pytest.approx(0.0, abs=1e-15)
+    # behind the vertex, beyond the source, beside the pyramid, or in the source's plane: no shadow
+    for t in ([[-5, -5, 1.5], [5, -5, 1.5], [0, 5, 1.5]], [[-5, -5, -0.5], [5, -5, -0.5], [0, 5, -0.5]],
+              [[3, 3, 0.5], [4, 3, 0.5], [3, 4, 0.5]], [[-5, -5, 0], [5, -5, 0], [0, 5, 0]]):
+        assert clip(S, p, n, [np.array(t, float)])[0] == pytest.approx(f0, rel=1e-12)
+    # a wall through p is seen edge-on and hides nothing; one just beside p hides half the source
+    wall = np.array([[0.3, -5, 1.2], [0.3, 5, 1.2], [0.3, 0, -1.0]])
+    assert clip(S, p, n, [wall])[0] == pytest.approx(f0, rel=1e-12)
+    wall[:, 0] = 0.32
+    f, _ = clip(S, p, n, [wall])
+    fb, _ = brute_visible(S, p, n, [wall])
+    assert 0 < f < f0 and f == pytest.approx(fb, abs=2e-3 * f0)
+
+
+def test_many_overlapping_occluders_stay_exact():
+    # a stack of slats whose shadows overlap: many fragments
+    S = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]])
+    p = np.array([0.35, 0.3, 1.2])
+    n = np.array([0.0, 0.0, -1.0])
+    tris = []
+    for i in range(12):
+        z = 0.2 + 0.06 * i
+        x = -0.2 + 0.11 * i
+        tris.append(np.array([[x, -1, z], [x + 0.04, -1, z], [x + 0.02, 2, z + 0.01]]))
+        tris.append(np.array([[-1, x, z + 0.02], [2, x + 0.05, z + 0.02], [-1, x + 0.03, z + 0.03]]))
+    f, hits = clip(S, p, n, tris)
+    fb, fu = brute_visible(S, p, n, tris, N=600)
+    assert hits >= 10 and 0.1 * fu < fb < 0.9 * fu
+    assert f == pytest.approx(fb, abs=2e-3 * fu)
