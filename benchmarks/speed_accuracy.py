@@ -148,9 +148,12 @@ def sweeps(scene_name: str, quick: bool):
             for share in (0.01, 0.002):
                 out.append(("hybrid", f"{tag} P<{share:.1%}", dict(max_edge=he, max_subsource_power=share), None))
             out.append(("hybrid", f"{tag} near 3", dict(max_edge=he, near_distance=3.0), None))
-            # subsources on shadow edges cut per receiver (kernels/shoot.py refine_penumbrae)
+            # the penumbra modes: one ray per subsource, and the sampled refinement (the default
+            # clips exactly, kernels/shadow_clip.py)
+            out.append(("hybrid", f"{tag} penumbra off", dict(max_edge=he, penumbra="off"), None))
             for tol in (0.02, 0.005) if quick else (0.02, 0.005, 0.002):
-                out.append(("hybrid", f"{tag} penumbra {tol:g}", dict(max_edge=he, penumbra_tolerance=tol), None))
+                out.append(("hybrid", f"{tag} sampled {tol:g}", dict(max_edge=he, penumbra="sampled",
+                                                                     penumbra_tolerance=tol), None))
         # the hemicube shoots every element many times: on the finer Cornell mesh that takes minutes
         for r in res if i == 0 else (() if scene_name == "cornell" else (64,)):
             out.append(("hemicube", f"{tag} R={r}", dict(max_edge=he, hemicube_resolution=r), None))

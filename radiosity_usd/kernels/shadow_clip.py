@@ -28,7 +28,7 @@ from .formfactor import point_polygon_form_factor
 from .shadow import _clip_keep_inside
 
 #: candidate occluders one tetrahedron may collect; more: the caller falls back
-MAX_CANDIDATES = 64
+MAX_CANDIDATES = 512
 
 #: visible fragments of one subsource, and vertices per fragment
 MAX_FRAGMENTS = 256
