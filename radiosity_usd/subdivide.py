@@ -738,6 +738,9 @@ class _Shot:
     sub_u: np.ndarray
     vols: VolumeSet
     samples: np.ndarray
+    exact: bool = False
+    """Penumbra vertices get the exact visible part of each subsource
+    (radiosity_usd/kernels/shadow_clip.py) instead of the sampled fraction."""
 
 
 def _replay(shots, pts, nrm, rho, recv, samples, eps_len, eps, bsp, chunk=64):
@@ -748,16 +751,17 @@ def _replay(shots, pts, nrm, rho, recv, samples, eps_len, eps, bsp, chunk=64):
     i = 0
     while i < len(shots):
         j = i
-        while j < len(shots) and j - i < chunk and shots[j].samples is shots[i].samples:
+        while (j < len(shots) and j - i < chunk and shots[j].samples is shots[i].samples
+               and shots[j].exact == shots[i].exact):
             j += 1
-        o, r = _replay_group(shots[i:j], pts, nrm, rho, recv, shots[i].samples, eps_len, eps, bsp)
+        o, r = _replay_group(shots[i:j], pts, nrm, rho, recv, shots[i].samples, eps_len, eps, bsp, shots[i].exact)
         out += o
         rays += r
         i = j
     return out, rays
 
 
-def _replay_group(shots, pts, nrm, rho, recv, samples, eps_len, eps, bsp, chunk=64):
+def _replay_group(shots, pts, nrm, rho, recv, samples, eps_len, eps, bsp, exact=False, chunk=64):
     n = pts.shape[0]
     out = np.zeros((n, 3))
     total_rays = 0
@@ -776,7 +780,9 @@ def _replay_group(shots, pts, nrm, rho, recv, samples, eps_len, eps, bsp, chunk=
         sp = np.ascontiguousarray(np.concatenate([s.sub_pts for s in group]))
         sn = np.ascontiguousarray(np.concatenate([s.sub_nrm for s in group]))
         su = np.ascontiguousarray(np.concatenate([s.sub_u for s in group]))
-        shoot_sampled(pts, nrm, rho, recv, cls, sub_shot, sp, sn, su, samples, eps_len, *bsp.arrays(), d, rays)
+        _, p_link, _, p_data = bsp.packed()
+        shoot_sampled(pts, nrm, rho, recv, cls, sub_shot, sp, sn, su, samples, eps_len, *bsp.arrays(),
+                      exact, p_link, p_data, d, rays)
         out += d
         total_rays += int(rays.sum())
     return out, total_rays
@@ -877,7 +883,8 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
         vols = source_volumes(polys, poly_face, src, face, eps)
         dense = float(patch_power[p]) >= opts.dense_power * emitted
         shot = _Shot(np.ascontiguousarray(mesh.node_points[sel]), np.ascontiguousarray(mesh.node_normal[sel]),
-                     np.ascontiguousarray(node_u[sel]), vols, samples if dense else coarse)
+                     np.ascontiguousarray(node_u[sel]), vols, samples if dense else coarse,
+                     exact=dense and settings.penumbra == "exact")
         d_rad, r = _replay([shot], mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_reflectance,
                            mesh.vertex_receiver, samples, eps_len, eps, bsp)
         total_rays += r

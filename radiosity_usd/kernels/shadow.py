@@ -19,6 +19,9 @@ import numpy as np
 from ._jit import njit, pjit, prange
 from .bsp import bsp_occluded
 from .formfactor import MAX_POLY, point_polygon_form_factor
+from .shadow_clip import _clip_keep_inside
+from .shadow_clip import make_work as make_clip_work
+from .shadow_clip import visible_form_factor
 
 #: leaf codes of a flattened shadow BSP tree
 LEAF_OUT = -1
@@ -75,29 +78,6 @@ def classify_points_tree(points, plane, front, back, out):
 
 
 @njit
-def _clip_keep_inside(poly, n, a, b, c, w, out):
-    """Sutherland-Hodgman: keep the part of ``poly[:n]`` with ``a x + b y + c z < w``
-    (``w`` already lowered by the tolerance: a polygon lying in the plane is dropped)."""
-    m = 0
-    for i in range(n):
-        j = (i + 1) % n
-        da = a * poly[i, 0] + b * poly[i, 1] + c * poly[i, 2] - w
-        db = a * poly[j, 0] + b * poly[j, 1] + c * poly[j, 2] - w
-        if da < 0.0:
-            out[m, 0] = poly[i, 0]
-            out[m, 1] = poly[i, 1]
-            out[m, 2] = poly[i, 2]
-            m += 1
-        if (da < 0.0) != (db < 0.0):
-            s = da / (da - db)
-            out[m, 0] = poly[i, 0] + s * (poly[j, 0] - poly[i, 0])
-            out[m, 1] = poly[i, 1] + s * (poly[j, 1] - poly[i, 1])
-            out[m, 2] = poly[i, 2] + s * (poly[j, 2] - poly[i, 2])
-            m += 1
-    return m
-
-
-@njit
 def _poly_area(poly, n):
     sx = 0.0
     sy = 0.0
@@ -150,14 +130,18 @@ def triangles_meet_volumes(tris, planes, start, count, min_area, eps, out):
 @pjit
 def shoot_sampled(vpos, vnrm, vrho, vrecv, vclass, sub_shot, sub_pts, sub_nrm, sub_u, samples, eps_len,
                   b_plane, b_front, b_back, b_first, b_count, b_tris, t_v0, t_e1, t_e2,
-                  d_rad, rays):
+                  exact, p_link, p_data, d_rad, rays):
     """Radiosity received by every vertex from the triangle subsources ``sub_pts (k, 3, 3)``.
 
     ``vclass[v, sub_shot[s]]`` is the vertex's class with respect to the patch
     that shot subsource s (thesis §5.3; several shots can be replayed at once): ``LIT`` vertices get Baum's analytic form factor,
     ``UMBRA`` vertices nothing, ``PENUMBRA`` vertices the form factor times
     the fraction of the subsource's sample points that a BSP ray reaches
-    (§5.5).  ``samples (M, 3)`` are barycentric coordinates of those points.
+    (§5.5; ``samples (M, 3)`` are barycentric coordinates of those points), or,
+    when ``exact``, the form factor of the subsource's visible part
+    (:func:`radiosity_usd.kernels.shadow_clip.visible_form_factor` on the same
+    tree in the packed layout, ``p_link`` and ``p_data``; the samples where its
+    buffers overflow).
     Writes ``d_rad[v]`` (reflectance applied) and ``rays[v]``.
     """
     V = vpos.shape[0]
@@ -171,6 +155,8 @@ def shoot_sampled(vpos, vnrm, vrho, vrecv, vclass, sub_shot, sub_pts, sub_nrm, s
         if not vrecv[v] or (vrho[v, 0] == 0.0 and vrho[v, 1] == 0.0 and vrho[v, 2] == 0.0):
             continue  # black vertices receive nothing: no rays
         work = np.empty((MAX_POLY, 3))
+        clip_work = make_clip_work()
+        tri = np.empty((3, 3))
         px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
         nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
         a0 = 0.0
@@ -196,6 +182,16 @@ def shoot_sampled(vpos, vnrm, vrho, vrecv, vclass, sub_shot, sub_pts, sub_nrm, s
             f = point_polygon_form_factor(sub_pts[s], 3, px, py, pz, nx, ny, nz, work)
             if f <= 0.0:
                 continue
+            if cls == PENUMBRA and exact:
+                for q in range(3):
+                    tri[q, 0] = sub_pts[s, q, 0]
+                    tri[q, 1] = sub_pts[s, q, 1]
+                    tri[q, 2] = sub_pts[s, q, 2]
+                fv, _ = visible_form_factor(tri, px, py, pz, nx, ny, nz, eps_len, b_plane, p_link, b_tris, p_data,
+                                            clip_work)
+                if fv >= 0.0:
+                    f = fv
+                    cls = LIT
             if cls == PENUMBRA:
                 seen = 0
                 for j in range(M):

@@ -25,7 +25,6 @@ import numpy as np
 from ._jit import njit
 from .bsp import SLAB_REL_TOL
 from .formfactor import point_polygon_form_factor
-from .shadow import _clip_keep_inside
 
 #: candidate occluders one tetrahedron may collect; more: the caller falls back
 MAX_CANDIDATES = 512
@@ -44,6 +43,29 @@ NEAR_REL = 1e-6
 
 #: fragments and projected occluders below this share of the subsource's area are dropped
 SLIVER_REL = 1e-12
+
+
+@njit
+def _clip_keep_inside(poly, n, a, b, c, w, out):
+    """Sutherland-Hodgman: keep the part of ``poly[:n]`` with ``a x + b y + c z < w``
+    (``w`` already lowered by the tolerance: a polygon lying in the plane is dropped)."""
+    m = 0
+    for i in range(n):
+        j = (i + 1) % n
+        da = a * poly[i, 0] + b * poly[i, 1] + c * poly[i, 2] - w
+        db = a * poly[j, 0] + b * poly[j, 1] + c * poly[j, 2] - w
+        if da < 0.0:
+            out[m, 0] = poly[i, 0]
+            out[m, 1] = poly[i, 1]
+            out[m, 2] = poly[i, 2]
+            m += 1
+        if (da < 0.0) != (db < 0.0):
+            s = da / (da - db)
+            out[m, 0] = poly[i, 0] + s * (poly[j, 0] - poly[i, 0])
+            out[m, 1] = poly[i, 1] + s * (poly[j, 1] - poly[i, 1])
+            out[m, 2] = poly[i, 2] + s * (poly[j, 2] - poly[i, 2])
+            m += 1
+    return m
 
 
 @njit
