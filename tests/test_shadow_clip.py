@@ -54,7 +54,8 @@ def clip(S, p, n, tris):
     V = np.concatenate([np.asarray(t, float) for t in tris]) if tris else np.zeros((0, 3))
     idx = np.arange(V.shape[0], dtype=np.int32).reshape(-1, 3)
     packed = build_bsp(V, idx).packed() if len(tris) else build_bsp(np.zeros((3, 3)), np.zeros((0, 3), np.int32)).packed()
-    return visible_form_factor(np.ascontiguousarray(S, dtype=float), *p, *n, 1e-9, *packed, make_work())
+    S = np.ascontiguousarray(S, dtype=float)
+    return visible_form_factor(S, unoccluded(S, p, n), *p, *n, 1e-9, *packed, make_work())
 
 
 def unoccluded(S, p, n):

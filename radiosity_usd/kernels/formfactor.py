@@ -51,6 +51,17 @@ def clip_polygon_to_halfspace(poly, n_in, px, py, pz, nx, ny, nz, out):
 
 
 @njit
+def load_triangle(pts, n, out):
+    """Copy triangle ``pts[n]`` ((T, 3, 3) corners) into ``out`` (3, 3).  Kernels pass
+    the copy on rather than the view ``pts[n]``: a view per call costs an atomic
+    reference count that all threads share."""
+    for q in range(3):
+        out[q, 0] = pts[n, q, 0]
+        out[q, 1] = pts[n, q, 1]
+        out[q, 2] = pts[n, q, 2]
+
+
+@njit
 def baum_unclipped(poly, n, px, py, pz, nx, ny, nz):
     """Eq. 3 for a polygon lying entirely on the front side of the receiver."""
     total = 0.0

@@ -18,8 +18,9 @@ import numpy as np
 
 from ._jit import njit, pjit, prange
 from .bsp import bsp_occluded
-from .formfactor import MAX_POLY, point_polygon_form_factor
+from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
 from .shadow_clip import _clip_keep_inside
+from .shadow_clip import MAX_FRAGMENTS
 from .shadow_clip import make_work as make_clip_work
 from .shadow_clip import visible_form_factor
 
@@ -155,7 +156,7 @@ def shoot_sampled(vpos, vnrm, vrho, vrecv, vclass, sub_shot, sub_pts, sub_nrm, s
         if not vrecv[v] or (vrho[v, 0] == 0.0 and vrho[v, 1] == 0.0 and vrho[v, 2] == 0.0):
             continue  # black vertices receive nothing: no rays
         work = np.empty((MAX_POLY, 3))
-        clip_work = make_clip_work()
+        clip_work = make_clip_work(MAX_FRAGMENTS if exact else 1)
         tri = np.empty((3, 3))
         px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
         nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
@@ -183,12 +184,9 @@ def shoot_sampled(vpos, vnrm, vrho, vrecv, vclass, sub_shot, sub_pts, sub_nrm, s
             if f <= 0.0:
                 continue
             if cls == PENUMBRA and exact:
-                for q in range(3):
-                    tri[q, 0] = sub_pts[s, q, 0]
-                    tri[q, 1] = sub_pts[s, q, 1]
-                    tri[q, 2] = sub_pts[s, q, 2]
-                fv, _ = visible_form_factor(tri, px, py, pz, nx, ny, nz, eps_len, b_plane, p_link, b_tris, p_data,
-                                            clip_work)
+                load_triangle(sub_pts, s, tri)
+                fv, _ = visible_form_factor(tri, f, px, py, pz, nx, ny, nz, eps_len, b_plane, p_link, b_tris,
+                                            p_data, clip_work)
                 if fv >= 0.0:
                     f = fv
                     cls = LIT

@@ -196,16 +196,18 @@ def _area2(poly, n):
 
 
 @njit
-def visible_form_factor(s, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data, work):
+def visible_form_factor(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data, work):
     """Form factor from vertex p (unit normal n) to the part of triangle ``s``
     (3, 3) that no scene triangle hides from p, and the number of occluders
     clipped; the form factor is -1 when a fixed buffer was too small (the
-    caller then keeps its estimate).  ``work`` is a :func:`make_work` tuple.
+    caller then keeps its estimate).  ``full`` is the caller's form factor of
+    all of ``s`` (:func:`point_polygon_form_factor`), returned as it is when
+    nothing hides ``s``.  ``work`` is a :func:`make_work` tuple.
 
     Occluders count between ``NEAR_REL`` of p's height over S's plane above
     that plane and below p, so S's own mesh and the receiver's own faces do not
     hide S, as a ray ignores hits within ``eps_len`` of its ends."""
-    stack, cand, pts, planes, tri, poly_a, poly_b, frag, frag_n, nfrag, nfrag_n, cut, cut2, cut3, poly3, ff_work = work
+    stack, cand, pts, planes, poly_a, poly_b, frag, frag_n, nfrag, nfrag_n, cut, cut2, cut3, poly3, ff_work = work
     # the source's frame: origin s0, in-plane axes u, v (S counter-clockwise), winding normal m
     ux = s[1, 0] - s[0, 0]
     uy = s[1, 1] - s[0, 1]
@@ -235,11 +237,6 @@ def visible_form_factor(s, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_t
     if hp < 0.0:
         sgn = -1.0
         hp = -hp
-    for q in range(3):
-        tri[q, 0] = s[q, 0]
-        tri[q, 1] = s[q, 1]
-        tri[q, 2] = s[q, 2]
-    full = point_polygon_form_factor(tri, 3, px, py, pz, nx, ny, nz, ff_work)
     if full <= 0.0 or hp <= eps_len:
         return full, 0
     # the tetrahedron's planes, inside a x + b y + c z < w: three sides through p, then
@@ -363,7 +360,7 @@ def visible_form_factor(s, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_t
                 flo1 = min(flo1, frag[f, q, 1])
                 fhi1 = max(fhi1, frag[f, q, 1])
             if fhi0 <= lo0 or flo0 >= hi0 or fhi1 <= lo1 or flo1 >= hi1:
-                if nn == MAX_FRAGMENTS:
+                if nn == frag.shape[0]:
                     return -1.0, n_hit
                 for q in range(fn):
                     nfrag[nn, q, 0] = frag[f, q, 0]
@@ -395,7 +392,7 @@ def visible_form_factor(s, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_t
                     d_hi = max(d_hi, dq)
                 if d_lo >= -lin_tol:
                     continue  # wholly on the shadow's side of this edge
-                if nn == MAX_FRAGMENTS or rest_n + 1 >= FRAGMENT_VERTICES:
+                if nn == frag.shape[0] or rest_n + 1 >= FRAGMENT_VERTICES:
                     return -1.0, n_hit
                 if d_hi <= lin_tol:
                     # wholly outside the shadow: visible as it is
@@ -433,12 +430,14 @@ def visible_form_factor(s, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_t
 
 
 @njit
-def make_work():
-    """Scratch buffers of :func:`visible_form_factor` (one set per thread)."""
-    return (np.empty(128, np.int64), np.empty(MAX_CANDIDATES, np.int32), np.empty((6, 3)), np.empty((5, 4)), np.empty((3, 3)),
+def make_work(fragments=MAX_FRAGMENTS):
+    """Scratch buffers of :func:`visible_form_factor` (one set per thread) for up to
+    ``fragments`` visible fragments (the two fragment buffers are 98 kB each at
+    MAX_FRAGMENTS: a kernel that may not clip asks for 1)."""
+    return (np.empty(128, np.int64), np.empty(MAX_CANDIDATES, np.int32), np.empty((6, 3)), np.empty((5, 4)),
             np.empty((16, 3)), np.empty((16, 3)),
-            np.empty((MAX_FRAGMENTS, FRAGMENT_VERTICES, 2)), np.empty(MAX_FRAGMENTS, np.int32),
-            np.empty((MAX_FRAGMENTS, FRAGMENT_VERTICES, 2)), np.empty(MAX_FRAGMENTS, np.int32),
+            np.empty((fragments, FRAGMENT_VERTICES, 2)), np.empty(fragments, np.int32),
+            np.empty((fragments, FRAGMENT_VERTICES, 2)), np.empty(fragments, np.int32),
             np.empty((16, 2)), np.empty((FRAGMENT_VERTICES, 2)), np.empty((FRAGMENT_VERTICES, 2)),
             np.empty((FRAGMENT_VERTICES, 3)),
             np.empty((FRAGMENT_VERTICES + 1, 3)))

@@ -18,7 +18,7 @@ import numpy as np
 
 from ._jit import njit, pjit, prange
 from .bsp import bsp_occluded_packed
-from .formfactor import MAX_POLY, point_polygon_form_factor
+from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
 from .shadow_clip import make_work as make_clip_work
 from .shadow_clip import visible_form_factor
@@ -120,12 +120,8 @@ def receiver_test(n, px, py, pz, nx, ny, nz, node_pts, node_nrm, node_cen, node_
 def subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work):
     """Baum's form factor from vertex p (unit normal n) to subsource node ``n``.
 
-    The triangle is copied into ``poly`` (3, 3), not passed as a view: a view per
-    pair costs an atomic reference count that all threads share."""
-    for q in range(3):
-        poly[q, 0] = node_pts[n, q, 0]
-        poly[q, 1] = node_pts[n, q, 1]
-        poly[q, 2] = node_pts[n, q, 2]
+    The triangle is copied into ``poly`` (3, 3) (:func:`load_triangle`)."""
+    load_triangle(node_pts, n, poly)
     return point_polygon_form_factor(poly, 3, px, py, pz, nx, ny, nz, work)
 
 
@@ -733,10 +729,7 @@ def refine_penumbrae(vpos, vnrm, vrho, vrecv,
             if not edge:
                 f = f_leaf[i] if vis_c[i] else 0.0
             else:
-                for q in range(3):
-                    tri[q, 0] = node_pts[n, q, 0]
-                    tri[q, 1] = node_pts[n, q, 1]
-                    tri[q, 2] = node_pts[n, q, 2]
+                load_triangle(node_pts, n, tri)
                 u = lum[0] * node_unshot_[n, 0] + lum[1] * node_unshot_[n, 1] + lum[2] * node_unshot_[n, 2]
                 f_cut = tolerance * j_ref / u if u > 0.0 else 1e300
                 f, r = penumbra_form_factor(tri, PENUMBRA_FORCE * f_cut, f_cut, max_depth, bisect, px, py, pz, nx, ny, nz, eps_len,
@@ -834,12 +827,9 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
             if ray:
                 spent += bring[i]
             else:
-                for q in range(3):
-                    tri[q, 0] = node_pts[n, q, 0]
-                    tri[q, 1] = node_pts[n, q, 1]
-                    tri[q, 2] = node_pts[n, q, 2]
-                fv, c = visible_form_factor(tri, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data,
-                                            work)
+                load_triangle(node_pts, n, tri)
+                fv, c = visible_form_factor(tri, f, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris,
+                                            b_data, work)
                 nc += c
                 if fv < 0.0:
                     nf += 1  # a buffer overflowed: one ray
