@@ -6,12 +6,15 @@ Per scene and mode (``rays``, ``hemicube+rays``, ``auto``): the bake after JIT
 warm-up of the first ``--shots`` shots (default: 4 for the thesis room, its
 lights, 32 subsources, about the 33 of thesis Fig. 4.4; 2 for the furniture room;
 ``--shots 0`` bakes to convergence): total and shooting time (meshing and BSP
-excluded, ``time_shoot_s``), time per subsource, subsources, rays cast, rays
+excluded, ``time_shoot_s``), of which the lights' exact penumbrae (the same
+work in every mode) and the rest (``visibility_mode_seconds``), time per subsource, subsources, rays cast, rays
 per second, the share of (subsource, vertex) pairs the pre-test decided, and
 the largest difference to the ``rays`` result.  Per scene (mode
 ``reference``): the ray set of the first shot (every subsource centroid to
 every receiving vertex in front of it) traced by the solver's BSP kernel
-(packed layout, all threads and one thread), by the unpacked kernel, and,
+(packed layout, all threads and one thread; on the surface-area-heuristic tree
+and, one thread, on the tree of the thesis' balance rule with and without the
+subtree boxes), by the unpacked kernel, and,
 when the ``embreex`` package is installed (``pip install -e '.[bench]'``), by
 Embree, with rays per second, CPU seconds per wall second (threads used) and
 agreement; and the polygon tests per ray with and without the direction
@@ -37,6 +40,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from radiosity_usd.accel import _unbounded  # noqa: E402
 from radiosity_usd.io import rooms  # noqa: E402
 from radiosity_usd.io.usd_reader import read_stage  # noqa: E402
 from radiosity_usd.kernels.bsp import (  # noqa: E402
@@ -118,6 +122,7 @@ def first_shot_rays(mesh, st, subs, k, max_rays):
 def reference(name, scene, settings, max_rays, repeat):
     st, mesh, _, subs, k = first_shot(scene, settings)
     o, q = first_shot_rays(mesh, st, subs, k, max_rays)
+    n_rays = o.shape[0]
     bsp = build_occluders(scene)
     packed = bsp.packed()
     eps = st.ray_epsilon
@@ -131,10 +136,25 @@ def reference(name, scene, settings, max_rays, repeat):
     finally:
         numba.set_num_threads(threads)
     t_old, _, occ_old = best_of(1, lambda: bsp_occluded_segments(o, q, eps, *bsp.arrays()))
+    # the tree and walk of before: the thesis' split rule, and with / without the subtree boxes
+    balance = build_occluders(scene, split_cost="balance")
+    p_bal = balance.packed()
+    p_bal_nobox = (np.ascontiguousarray(np.concatenate([balance.node_plane, _unbounded(balance.n_nodes)], axis=1)),
+                   *p_bal[1:])
+    variants = {}
+    numba.set_num_threads(1)
+    try:
+        for key, arrs in (("balance", p_bal), ("balance_without_boxes", p_bal_nobox)):
+            t_v, _, occ_v = best_of(repeat, lambda: bsp_occluded_segments_packed(o, q, eps, *arrs))
+            variants[key] = dict(rays_per_s_1thread=n_rays / t_v, sah_speedup=t_v / t_bsp1,
+                                 n_nodes=balance.n_nodes, n_references=balance.n_references,
+                                 same_answers=bool(np.array_equal(occ_v, occ)))
+    finally:
+        numba.set_num_threads(threads)
     n_stat = min(o.shape[0], 200_000)
     occ_p, tests, occ_u, tests_u = bsp_occlusion_stats_batch(o[:n_stat], q[:n_stat], eps, *bsp.arrays())
     n = o.shape[0]
-    out = dict(scene=name, mode="reference", vertices=mesh.n_vertices, occluder_triangles=int(bsp.v0.shape[0]),
+    out = dict(scene=name, mode="reference", split_variants=variants, vertices=mesh.n_vertices, occluder_triangles=int(bsp.v0.shape[0]),
                bsp=dict((key, bsp.stats()[key]) for key in ("n_nodes", "n_references", "depth", "build_seconds")),
                first_shot_subsources=k, rays=int(n), occluded_fraction=float(occ.mean()),
                threads=threads, bsp_seconds=t_bsp, bsp_rays_per_s=n / t_bsp, bsp_cpu_per_wall=c_bsp / t_bsp,
@@ -181,12 +201,15 @@ def calibrate(name, scene, settings, repeat):
     V = mesh.n_vertices
     d_rad = np.zeros((V, 3))
     rays = np.zeros(V, np.int64)
+    mixed = np.zeros(V, np.bool_)
+    decided = np.zeros((V, 2), np.int64)
     vpos = mesh.vertex_sample
 
     def rays_shot(arrs):
         shoot(vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver, mesh.node_points,
               mesh.node_normal, mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count,
-              mesh.node_children, node_u, subs, k, settings.near_distance**2, st.ray_epsilon, *arrs, d_rad, rays)
+              mesh.node_children, node_u, subs, k, settings.near_distance**2, st.ray_epsilon, *arrs, d_rad, rays,
+              mixed)
         return int(rays.sum())
 
     t_rays, _, n_rays = best_of(repeat, lambda: rays_shot(packed))
@@ -218,7 +241,8 @@ def calibrate(name, scene, settings, repeat):
             shoot_hemicubes(vpos, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points, mesh.node_normal,
                             mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count,
                             mesh.node_children, node_u, subs, 0, k, settings.near_distance**2, st.ray_epsilon, *arrs,
-                            ids, tri, cz, cf, frames, R, vs, ve, vf, -1, HEMICUBE_INVISIBLE_RADIUS, acc, rays, counts)
+                            ids, tri, cz, cf, frames, R, vs, ve, vf, -1, HEMICUBE_INVISIBLE_RADIUS, acc, rays, counts,
+                            decided)
             return counts.sum(axis=0)
 
         t_hyb_base, _, c = best_of(repeat, lambda: hybrid(empty))
@@ -244,6 +268,9 @@ def bake(name, scene, settings, repeat):
     out = dict(scene=name, mode=settings.visibility, hemicube_resolution=settings.hemicube_resolution,
                vertices=s["vertices"], shots=s["shots"], subsources=s["subsources"],
                bake_seconds=total, shoot_seconds=s["time_shoot_s"],
+               # the exact penumbrae of the lights' shots: the same work in every mode
+               penumbra_seconds=s["time_penumbra_s"], penumbra_vertex_shots=s["penumbra_vertex_shots"],
+               visibility_mode_seconds=s["time_shoot_s"] - s["time_penumbra_s"],
                seconds_per_subsource=s["time_shoot_s"] / max(s["subsources"], 1),
                rays=s["rays"], rays_per_s=s["rays"] / s["time_shoot_s"] if s["time_shoot_s"] else 0.0)
     if settings.visibility != "rays":

@@ -34,6 +34,7 @@ from .kernels.bsp import (
     bsp_closest_hit_batch,
     bsp_occluded_batch,
     pack_triangles,
+    subtree_bounds,
 )
 
 #: Deepest tree the builder makes (nodes on the longest root-to-leaf path).
@@ -66,8 +67,26 @@ _CHUNK = 1 << 16
 _FULL, _IN_PLANE, _THIN = 0, 1, 2
 
 #: Weight of a split triangle against the front/back imbalance in the choice
-#: of the splitting plane: cost = SPLIT_WEIGHT * n_split + |n_front - n_back|.
+#: of the splitting plane by ``split_cost="balance"``:
+#: cost = SPLIT_WEIGHT * n_split + |n_front - n_back|.
 SPLIT_WEIGHT = 8
+
+#: Node boxes are widened by this much of the scene's extent (bounding-box
+#: diagonal plus largest coordinate magnitude) on every side, far above the
+#: rounding of a box test and the inclusive edges of the triangle test
+#: (``kernels.bsp.BARY_EPS``), so a box never cuts off a hit.
+BOX_MARGIN_REL = 1e-9
+
+#: Split-plane criteria of :func:`build_bsp`: ``sah`` (default) weighs each
+#: side's triangles by the surface area of their bounding box, the chance that
+#: a ray meets them (MacDonald & Booth's surface-area heuristic, as Ize et al.
+#: 2008 use it for general BSP trees); ``balance`` is the classic autopartition
+#: rule (few splits, equal halves).
+SPLIT_COSTS = ("sah", "balance")
+
+#: Cost of entering a child against testing one triangle, in the surface-area
+#: heuristic (relative to the node's box area).
+SAH_TRAVERSAL = 1.0
 
 
 @dataclass
@@ -100,6 +119,10 @@ class BSPTree:
     """Nodes on the longest root-to-leaf path (0 for an empty tree)."""
     tolerance: float = 0.0
     """The coplanarity tolerance used, in length units."""
+    node_box: np.ndarray = None
+    """(N, 6) float64 ``[lo xyz, hi xyz]``: bounding box of the triangles in
+    the node's subtree, widened by :data:`BOX_MARGIN_REL`; the packed layout's
+    traversal clips the segment to it."""
     _stats: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -117,14 +140,17 @@ class BSPTree:
 
     def packed(self) -> tuple:
         """The solver's layout ``(node_plane, node_link, node_tris, tri_data)``
-        (see :func:`radiosity_usd.kernels.bsp.bsp_occluded_packed`); made once."""
+        (see :func:`radiosity_usd.kernels.bsp.bsp_occluded_packed`; its
+        ``node_plane`` is ``(N, 10)``: the plane, then ``node_box``); made once."""
         p = self._stats.get("_packed")
         if p is None:
             link = np.ascontiguousarray(np.stack([self.node_front, self.node_back, self.node_first,
                                                   self.node_count], axis=1).astype(np.int32))
             if link.shape[0] == 0:
                 link = np.zeros((0, 4), np.int32)
-            p = (self.node_plane, link, self.node_tris, pack_triangles(self.v0, self.e1, self.e2))
+            box = self.node_box if self.node_box is not None else _unbounded(self.n_nodes)
+            plane = np.ascontiguousarray(np.concatenate([self.node_plane, box], axis=1))
+            p = (plane, link, self.node_tris, pack_triangles(self.v0, self.e1, self.e2))
             self._stats["_packed"] = p
         return p
 
@@ -178,6 +204,30 @@ class BSPTree:
         return t.reshape(shape), tri.reshape(shape)
 
 
+def _unbounded(n):
+    box = np.empty((n, 6))
+    box[:, :3] = -np.inf
+    box[:, 3:] = np.inf
+    return box
+
+
+def _box_areas(mask, lo, hi, starts):
+    """Surface area of the bounding box of each node's references (rows from
+    ``starts``) selected by ``mask (R, K)``, per candidate column: ``(m, K)``;
+    0 where none is selected.  ``mask=None``: all references, ``(m,)``."""
+    ext = []
+    with np.errstate(invalid="ignore"):
+        for a in range(3):
+            if mask is None:
+                a_lo = np.minimum.reduceat(lo[:, a], starts)
+                a_hi = np.maximum.reduceat(hi[:, a], starts)
+            else:
+                a_lo = np.minimum.reduceat(np.where(mask, lo[:, a, None], np.inf), starts, axis=0)
+                a_hi = np.maximum.reduceat(np.where(mask, hi[:, a, None], -np.inf), starts, axis=0)
+            ext.append(np.where(a_hi >= a_lo, a_hi - a_lo, 0.0))
+    return 2.0 * (ext[0] * ext[1] + ext[1] * ext[2] + ext[2] * ext[0])
+
+
 def _rays(a, name):
     a = np.asarray(a, dtype=np.float64)
     if a.ndim == 0 or a.shape[-1] != 3:
@@ -187,7 +237,7 @@ def _rays(a, name):
 
 
 def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
-              leaf_size: int = 1, max_depth: int = MAX_DEPTH) -> BSPTree:
+              leaf_size: int = 1, max_depth: int = MAX_DEPTH, split_cost: str = "sah") -> BSPTree:
     """Build a BSP tree whose planes are spanned by the scene's triangles.
 
     vertices : (P, 3) float64, length units.
@@ -195,8 +245,13 @@ def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
         of this array.  Zero-area (and non-finite) triangles are dropped.
     seed : seeds ``numpy.random.default_rng``; the tree is a deterministic
         function of the input and the seed.
-    candidates : triangles sampled per node as plane candidates; the plane
-        minimising ``SPLIT_WEIGHT * split + |front - back|`` is used.
+    candidates : triangles sampled per node as plane candidates; the one of
+        least ``split_cost`` is used.
+    split_cost : ``"sah"``: ``SAH_TRAVERSAL (A_f + A_b) + A_f n_f + A_b n_b +
+        A n_on`` (``A`` the bounding-box area of the node's triangles, ``A_f``,
+        ``A_b`` of those in front and behind, ``n_on`` the ones on the plane);
+        ``"balance"``: ``SPLIT_WEIGHT * n_split + |n_front - n_back|``.  In-plane
+        splits of a handed-down coplanar set always use ``balance``.
     leaf_size : nodes with at most this many triangles (and more than one)
         become bucket leaves instead of being split further.
     max_depth : depth cap (at most :data:`MAX_DEPTH`, the kernels' stack).
@@ -210,6 +265,8 @@ def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
         raise ValueError(f"triangles must have shape (T, 3), got {triangles.shape}")
     if triangles.size and (triangles.min() < 0 or triangles.max() >= vertices.shape[0]):
         raise ValueError("triangle vertex index out of range")
+    if split_cost not in SPLIT_COSTS:
+        raise ValueError(f"split_cost must be one of {SPLIT_COSTS}, got {split_cost!r}")
     candidates = max(int(candidates), 1)
     max_depth = int(min(max(max_depth, 1), MAX_DEPTH))
     rng = np.random.default_rng(seed)
@@ -240,6 +297,10 @@ def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
     # node plane (thin slivers do not define one; they still occlude).
     own = np.abs(np.einsum("tvc,tc->tv", Vz, normal) - offset[:, None]).max(axis=1, initial=0.0)
     eligible = valid & (own <= 0.25 * tol)
+
+    # Bounding boxes of the triangles (surface-area heuristic, node bounds).
+    tri_lo = Vz.min(axis=1)
+    tri_hi = Vz.max(axis=1)
 
     # Edges (start corner, vector) for the in-plane splits of large coplanar sets.
     edge_vec = np.stack([Vz[:, 1] - Vz[:, 0], Vz[:, 2] - Vz[:, 1], Vz[:, 0] - Vz[:, 2]], axis=1)
@@ -323,6 +384,14 @@ def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
         n_back = np.add.reduceat(neg.astype(np.int64), starts, axis=0)
         n_split = np.add.reduceat((pos & neg).astype(np.int64), starts, axis=0)
         cost = (SPLIT_WEIGHT * n_split + np.abs(n_front - n_back)).astype(np.float64)
+        if split_cost == "sah" and by_tri.any():
+            area_f = _box_areas(pos, tri_lo[ref_tri], tri_hi[ref_tri], starts)
+            area_b = _box_areas(neg, tri_lo[ref_tri], tri_hi[ref_tri], starts)
+            area = _box_areas(None, tri_lo[ref_tri], tri_hi[ref_tri], starts)[:, None]
+            n_on = counts[:, None] - (n_front + n_back - n_split)
+            sah = (SAH_TRAVERSAL * (area_f + area_b) + area_f * n_front + area_b * n_back
+                   + area * n_on) / np.maximum(area, np.finfo(np.float64).tiny)
+            cost = np.where(by_tri[:, None], sah, cost)
         # an edge split must pay: cost below the node's triangle count
         cost[:, :k][by_edge[:, None] & (cost[:, :k] >= counts[:, None])] = np.inf
         best = np.argmin(cost[:, :k], axis=1)  # first minimum: deterministic
@@ -408,10 +477,13 @@ def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
         node_tris = s_tri[order].astype(np.int32)
         node_count = np.bincount(s_node, minlength=n_nodes).astype(np.int32)
         node_first = (np.cumsum(node_count) - node_count).astype(np.int32)
+        node_box = subtree_bounds(node_front, node_back, node_first, node_count, node_tris,
+                                  tri_lo, tri_hi, BOX_MARGIN_REL * (diag + magnitude))
     else:
         node_plane = np.zeros((0, 4))
         node_front = node_back = node_first = node_count = np.zeros(0, np.int32)
         node_tris = np.zeros(0, np.int32)
+        node_box = np.zeros((0, 6))
 
     return BSPTree(
         node_plane=node_plane,
@@ -423,8 +495,9 @@ def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
         v0=v0, e1=e1, e2=e2,
         depth=int(depth),
         tolerance=float(tol),
+        node_box=node_box,
         _stats=dict(build_seconds=time.perf_counter() - t_start, seed=int(seed),
-                    candidates=candidates, leaf_size=int(leaf_size),
+                    candidates=candidates, leaf_size=int(leaf_size), split_cost=split_cost,
                     n_dropped=int(n_tri - valid.sum())),
     )
 

@@ -172,10 +172,10 @@ class Solution:
         return self.radiosity / math.pi
 
 
-def build_occluders(scene: Scene, seed: int = 0) -> BSPTree:
+def build_occluders(scene: Scene, seed: int = 0, split_cost: str = "sah") -> BSPTree:
     """BSP tree of every surface and occluder-only triangle (lights do not occlude)."""
     surf = scene.face_kind[scene.triangle_face] != FACE_KIND_LIGHT
-    return build_bsp(scene.points, np.ascontiguousarray(scene.triangles[surf]), seed=seed)
+    return build_bsp(scene.points, np.ascontiguousarray(scene.triangles[surf]), seed=seed, split_cost=split_cost)
 
 
 def occluder_faces(scene: Scene) -> np.ndarray:
@@ -224,25 +224,28 @@ def vertex_faces(mesh: ReceiverMesh):
 @dataclass(frozen=True)
 class VisibilityCost:
     """Constants of :func:`visibility_cost`: seconds on the 2-core development
-    machine, fitted to ``benchmarks/visibility.py --calibrate`` (thesis room
-    and furniture room, R = 64 and 128; see docs/visibility.md).  Only their
+    machine (idle), fitted to ``benchmarks/visibility.py --calibrate`` (thesis
+    room and furniture room, R = 64 and 128; see docs/visibility.md).  Only their
     ratios matter; :func:`shoot_progressive` rescales each mode's prediction
     by what its shots actually took."""
 
-    ray_s: float = 1.1e-6
-    """One BSP visibility ray among 1000 occluder triangles (furniture room)."""
-    ray_exponent: float = 0.8
-    """Ray cost grows as (triangles / 1000) ** ray_exponent (thesis room,
-    194 triangles: 0.4 us, a quarter of the furniture room's)."""
-    lookup_s: float = 2.2e-7
-    """One pre-test look-up (projection, candidate list, its triangle tests):
-    a fifth of a ray here, as the ray's own triangle test confirms every answer."""
-    pixel_s: float = 2.3e-7
+    ray_s: float = 1.0e-7
+    """One BSP visibility ray among 1000 occluder triangles (furniture room,
+    SAH tree with subtree boxes, both threads: 0.10 us)."""
+    ray_exponent: float = 0.3
+    """Ray cost grows as (triangles / 1000) ** ray_exponent: slowly, as the
+    boxes keep a ray to the nodes near it (thesis room, 194 triangles: 0.2 us
+    measured on a shot of 24k rays, where fixed costs weigh)."""
+    lookup_s: float = 4.5e-8
+    """One pre-test look-up (projection, candidate list, its triangle tests) at
+    R = 128 (1.4e-8 at R = 64): half a ray, as the ray's own triangle test
+    confirms every answer."""
+    pixel_s: float = 5.0e-8
     """Clearing and filling one hemicube pixel, all buffers (3 R^2 per hemicube;
-    furniture room: 7 ms at R = 64, 18 ms at R = 128)."""
-    triangle_s: float = 5.0e-6
+    furniture room: 1.2 ms at R = 64, 3.8 ms at R = 128)."""
+    triangle_s: float = 5.0e-7
     """Transforming, clipping and setting up one triangle on the five faces."""
-    hemicube_s: float = 1.0e-3
+    hemicube_s: float = 5.0e-5
     """Fixed cost of one hemicube (kernel launches, reductions)."""
     ambiguous: float = 0.1
     """Fraction of pre-tested pairs left ambiguous before any has been measured."""
@@ -393,6 +396,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     packed = bsp.packed()  # the BSP in the layout the shot kernels walk
     residual = 1.0
     t_vis = 0.0
+    t_penumbra = 0.0
     while True:
         patch_power = np.add.reduceat(elem_power, patch_start) if patch_start.size else np.zeros(0)
         residual = float(patch_power.sum()) / emitted
@@ -462,6 +466,8 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
                 d_rad, rays, mixed,
             )
         l0, l1 = int(mesh.patch_leaf_start[p]), int(mesh.patch_leaf_stop[p])
+        dt = time.perf_counter() - t0  # the visibility mode's part of the shot (what auto compares)
+        t_pen0 = time.perf_counter()
         if settings.penumbra != "off" and lights[p]:
             # a light's shot (docs/speed_accuracy.md: the reflectors' shots, many and dim, keep
             # one ray per subsource); both modes flag the same vertices (equal visibility), so
@@ -487,8 +493,8 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
                     mixed, d_rad, rays,
                 )
             n_penumbra += int(np.count_nonzero(mixed))
-        dt = time.perf_counter() - t0
-        t_vis += dt
+        t_penumbra += time.perf_counter() - t_pen0
+        t_vis += time.perf_counter() - t0
         if mode == "auto" and n_tests > 0:
             # the predicted time of the mode just run (before scaling)
             i = 1 if use_hc else 0
@@ -509,7 +515,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     if not np.all(np.isfinite(received)) or np.any(received < 0):
         raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
     stats.update(shots=shots, rays=total_rays, subsources=total_subs, residual=residual,
-                 time_receive_s=t_vis, penumbra_vertex_shots=n_penumbra,
+                 time_receive_s=t_vis, time_penumbra_s=t_penumbra, penumbra_vertex_shots=n_penumbra,
                  penumbra_clips=int(clips.sum()), penumbra_clip_fallbacks=int(clip_fallbacks.sum()))
     if mode != "rays":
         stats.update(hemicube_shots=hc_shots, pretest_visible=int(hc_count[2]),

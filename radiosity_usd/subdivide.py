@@ -780,9 +780,8 @@ def _replay_group(shots, pts, nrm, rho, recv, samples, eps_len, eps, bsp, exact=
         sp = np.ascontiguousarray(np.concatenate([s.sub_pts for s in group]))
         sn = np.ascontiguousarray(np.concatenate([s.sub_nrm for s in group]))
         su = np.ascontiguousarray(np.concatenate([s.sub_u for s in group]))
-        _, p_link, _, p_data = bsp.packed()
-        shoot_sampled(pts, nrm, rho, recv, cls, sub_shot, sp, sn, su, samples, eps_len, *bsp.arrays(),
-                      exact, p_link, p_data, d, rays)
+        shoot_sampled(pts, nrm, rho, recv, cls, sub_shot, sp, sn, su, samples, eps_len, *bsp.packed(),
+                      exact, d, rays)
         out += d
         total_rays += int(rays.sum())
     return out, total_rays

@@ -22,7 +22,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from naive import naive_closest_hit, naive_occluded, naive_ray_triangles
-from radiosity_usd.accel import MAX_DEPTH, BSPTree, build_bsp
+from radiosity_usd.accel import BOX_MARGIN_REL, MAX_DEPTH, SPLIT_COSTS, BSPTree, build_bsp
 from radiosity_usd.kernels.bsp import (
     STACK_SIZE,
     brute_closest_hit,
@@ -384,12 +384,14 @@ def test_build_is_deterministic_and_seeded():
     assert not all(np.array_equal(x, y) for x, y in zip(a.arrays(), c.arrays()))
 
 
-def test_tree_invariants():
+@pytest.mark.parametrize("split_cost", SPLIT_COSTS)
+def test_tree_invariants(split_cost):
     V, T = box_room(2000, np.random.default_rng(5))
     V = np.concatenate([V, V[:3]])
     T = np.concatenate([T, [[len(V) - 3, len(V) - 3, len(V) - 2]]]).astype(np.int32)  # zero area
-    tree = build_bsp(V, T)
+    tree = build_bsp(V, T, split_cost=split_cost)
     s = tree.stats()
+    assert s["split_cost"] == split_cost
     assert s["n_dropped"] == 1 and len(T) - 1 not in tree.node_tris
     assert set(np.unique(tree.node_tris)) == set(range(len(T) - 1))
     assert 1 <= tree.depth <= MAX_DEPTH
@@ -426,16 +428,22 @@ def test_wrapper_shapes_and_nan_rays():
 
 
 @SETTINGS
-@given(seed=st.integers(0, 2**32 - 1), n_target=st.integers(100, 600), grid=st.sampled_from([None, 4]))
-def test_packed_layout_answers_exactly_like_the_unpacked_walk_and_brute_force(seed, n_target, grid):
+@given(seed=st.integers(0, 2**32 - 1), n_target=st.integers(100, 600), grid=st.sampled_from([None, 4]),
+       split_cost=st.sampled_from(SPLIT_COSTS), axis=st.sampled_from([None, 0, 1, 2]))
+def test_packed_layout_answers_exactly_like_the_unpacked_walk_and_brute_force(seed, n_target, grid,
+                                                                              split_cost, axis):
     """The solver's packed kernel (issue 3) runs the same walk with the same
-    triangle arithmetic: the same answers as the unpacked kernel bit for bit,
-    ray_triangle_packed the same t, and brute force's answer wherever that is
-    not decided by a grazing triangle."""
+    triangle arithmetic, clipped to the subtree boxes: the same answers as the
+    unpacked kernel bit for bit, ray_triangle_packed the same t, and brute
+    force's answer wherever that is not decided by a grazing triangle.  With
+    ``axis``, every segment lies in an axis-aligned plane (a zero direction
+    component; on a snapped grid, in the planes of box faces)."""
     rng = np.random.default_rng(seed)
     V, T = box_room(n_target, rng, grid)
-    tree = build_bsp(V, T, seed=seed)
+    tree = build_bsp(V, T, seed=seed, split_cost=split_cost)
     o, q = segments(V, T, 256, rng, snap=grid)
+    if axis is not None:
+        q[:, axis] = o[:, axis]
     eps_len = 1e-9 * float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
     packed = tree.packed()
     a = bsp_occluded_segments_packed(o, q, eps_len, *packed)
@@ -457,3 +465,36 @@ def test_packed_layout_answers_exactly_like_the_unpacked_walk_and_brute_force(se
         _, ka = brute_closest_hit(*o[r], *d[r], m[r], 1.0 - m[r], tree.node_tris, tree.v0, tree.e1, tree.e2)
         if a[r]:
             assert ka >= 0, f"ray {r}: reported a hit brute force does not find"
+
+
+@pytest.mark.parametrize("split_cost", SPLIT_COSTS)
+def test_subtree_boxes_are_the_bounds_of_the_subtree_triangles(split_cost):
+    """Every node's box is the bounding box of the triangles listed in its
+    subtree (found here by a plain recursive walk), widened by the margin."""
+    V, T = box_room(800, np.random.default_rng(11))
+    V = V + np.array([3.0, -2.0, 7.0])
+    tree = build_bsp(V, T, split_cost=split_cost)
+    W = V[T]
+    diag = float(np.linalg.norm(W.reshape(-1, 3).max(0) - W.reshape(-1, 3).min(0)))
+    margin = BOX_MARGIN_REL * (diag + float(np.abs(W).max()))
+
+    def subtree(n):
+        if n < 0:
+            return []
+        first, count = tree.node_first[n], tree.node_count[n]
+        return list(tree.node_tris[first:first + count]) + subtree(tree.node_front[n]) + subtree(tree.node_back[n])
+
+    assert tree.node_box.shape == (tree.n_nodes, 6)
+    for n in range(tree.n_nodes):
+        pts = W[np.array(subtree(n))].reshape(-1, 3)
+        assert np.allclose(tree.node_box[n, :3], pts.min(0) - margin, rtol=0, atol=1e-12)
+        assert np.allclose(tree.node_box[n, 3:], pts.max(0) + margin, rtol=0, atol=1e-12)
+    plane = tree.packed()[0]
+    assert plane.shape == (tree.n_nodes, 10)
+    assert np.array_equal(plane[:, :4], tree.node_plane) and np.array_equal(plane[:, 4:], tree.node_box)
+
+
+def test_unknown_split_cost_is_refused():
+    V, T = box_room(100, np.random.default_rng(0))
+    with pytest.raises(ValueError, match="split_cost"):
+        build_bsp(V, T, split_cost="median")

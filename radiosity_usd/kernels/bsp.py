@@ -561,7 +561,14 @@ def bsp_occluded_segments(origins, targets, eps_len,
 # The solver's packed layout (issue 3: ray throughput).  Same tree, same
 # arithmetic, fewer memory streams:
 #
-# * ``node_plane (N, 4) float64`` as above;
+# * ``node_plane (N, 10) float64`` -- the plane as above, then the bounding
+#   box ``[lo xyz, hi xyz]`` of the triangles in the node's subtree (widened
+#   by ``accel.BOX_MARGIN_REL``; ``-inf, inf`` for none known).  The walk
+#   clips the segment to the box before it classifies it against the plane:
+#   an autopartition's cells are unbounded, and without the box a segment
+#   walks every subtree whose half-space it crosses however far its
+#   triangles lie (built with the surface-area heuristic, the boxes halve the
+#   time per ray; benchmarks/visibility.py);
 # * ``node_link (N, 4) int32`` -- ``[front, back, first, count]`` in one row;
 # * ``tri_data (T, 10) float64`` -- per triangle ``v0, e1, e2`` and
 #   ``|e1|^2 |e2|^2`` (the part of ray_triangle's parallelism scale that does
@@ -570,9 +577,59 @@ def bsp_occluded_segments(origins, targets, eps_len,
 # * ``node_tris`` as above (rows of ``tri_data``).
 #
 # :func:`ray_triangle_packed` returns bit-identical ``t`` to
-# :func:`ray_triangle`, so :func:`bsp_occluded_packed` answers exactly as
+# :func:`ray_triangle`, and a box only removes parts of the segment where the
+# subtree has no triangle, so :func:`bsp_occluded_packed` answers exactly as
 # :func:`bsp_occluded` and as brute force (tests/test_bsp.py checks both).
 # ---------------------------------------------------------------------------
+
+
+@njit
+def subtree_bounds(node_front, node_back, node_first, node_count, node_tris, tri_lo, tri_hi, margin):
+    """``(N, 6)`` boxes ``[lo, hi]`` of the triangles in each node's subtree,
+    widened by ``margin``.  Nodes are in pre-order (children after their
+    parent), so one backward pass suffices."""
+    n = node_front.shape[0]
+    box = np.empty((n, 6))
+    for i in range(n - 1, -1, -1):
+        for a in range(3):
+            box[i, a] = np.inf
+            box[i, 3 + a] = -np.inf
+        for j in range(node_first[i], node_first[i] + node_count[i]):
+            k = node_tris[j]
+            for a in range(3):
+                box[i, a] = min(box[i, a], tri_lo[k, a])
+                box[i, 3 + a] = max(box[i, 3 + a], tri_hi[k, a])
+        for c in (node_front[i], node_back[i]):
+            if c >= 0:
+                for a in range(6):
+                    if a < 3:
+                        box[i, a] = min(box[i, a], box[c, a])
+                    else:
+                        box[i, a] = max(box[i, a], box[c, a])
+    for i in range(n):
+        for a in range(3):
+            box[i, a] -= margin
+            box[i, 3 + a] += margin
+    return box
+
+
+@njit
+def _clip_to_box(o, inv, zero, lo, hi, ta, tb):
+    """``[ta, tb]`` clipped to the slab ``lo <= o + t d <= hi`` of one axis
+    (``inv = 1 / d``; ``zero``: ``d == 0``).  NaN leaves the interval alone."""
+    if zero:
+        if o < lo or o > hi:
+            return 1.0, 0.0
+        return ta, tb
+    t0 = (lo - o) * inv
+    t1 = (hi - o) * inv
+    if inv < 0.0:
+        t0, t1 = t1, t0
+    if t0 > ta:
+        ta = t0
+    if t1 < tb:
+        tb = t1
+    return ta, tb
 
 
 def pack_triangles(v0, e1, e2):
@@ -628,7 +685,8 @@ def ray_triangle_packed(ox, oy, oz, dx, dy, dz, tri_data, k):
 @njit
 def bsp_occluded_packed(ox, oy, oz, dx, dy, dz, t_min, t_max, node_plane, node_link, node_tris, tri_data):
     """:func:`bsp_occluded` on the packed layout: the same walk (direction
-    pruning, any-hit), with the per-ray parts of the slab tolerance hoisted."""
+    pruning, any-hit), with the per-ray parts of the slab tolerance hoisted and
+    the segment clipped to each node's subtree box first."""
     if node_plane.shape[0] == 0 or not (t_min < t_max):
         return False
     stack_node = carray(_stack_i64(STACK_SIZE), STACK_SIZE)
@@ -636,11 +694,24 @@ def bsp_occluded_packed(ox, oy, oz, dx, dy, dz, t_min, t_max, node_plane, node_l
     stack_hi = carray(_stack_f64(STACK_SIZE), STACK_SIZE)
     o1 = abs(ox) + abs(oy) + abs(oz)
     dlen = abs(dx) + abs(dy) + abs(dz)
+    zx = dx == 0.0
+    zy = dy == 0.0
+    zz = dz == 0.0
+    ix = 1.0 / dx if not zx else 0.0
+    iy = 1.0 / dy if not zy else 0.0
+    iz = 1.0 / dz if not zz else 0.0
     sp = 0
     node = 0
     ta = t_min
     tb = t_max
     while True:
+        if node >= 0:
+            ta, tb = _clip_to_box(ox, ix, zx, node_plane[node, 4], node_plane[node, 7], ta, tb)
+            ta, tb = _clip_to_box(oy, iy, zy, node_plane[node, 5], node_plane[node, 8], ta, tb)
+            ta, tb = _clip_to_box(oz, iz, zz, node_plane[node, 6], node_plane[node, 9], ta, tb)
+            if ta > tb:
+                node = -1
+                continue
         if node >= 0:
             nx = node_plane[node, 0]
             ny = node_plane[node, 1]

@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from ._jit import njit, pjit, prange
-from .bsp import bsp_occluded
+from .bsp import bsp_occluded_packed
 from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
 from .shadow_clip import _clip_keep_inside
 from .shadow_clip import MAX_FRAGMENTS
@@ -130,8 +130,7 @@ def triangles_meet_volumes(tris, planes, start, count, min_area, eps, out):
 
 @pjit
 def shoot_sampled(vpos, vnrm, vrho, vrecv, vclass, sub_shot, sub_pts, sub_nrm, sub_u, samples, eps_len,
-                  b_plane, b_front, b_back, b_first, b_count, b_tris, t_v0, t_e1, t_e2,
-                  exact, p_link, p_data, d_rad, rays):
+                  b_plane, b_link, b_tris, b_data, exact, d_rad, rays):
     """Radiosity received by every vertex from the triangle subsources ``sub_pts (k, 3, 3)``.
 
     ``vclass[v, sub_shot[s]]`` is the vertex's class with respect to the patch
@@ -140,9 +139,9 @@ def shoot_sampled(vpos, vnrm, vrho, vrecv, vclass, sub_shot, sub_pts, sub_nrm, s
     the fraction of the subsource's sample points that a BSP ray reaches
     (§5.5; ``samples (M, 3)`` are barycentric coordinates of those points), or,
     when ``exact``, the form factor of the subsource's visible part
-    (:func:`radiosity_usd.kernels.shadow_clip.visible_form_factor` on the same
-    tree in the packed layout, ``p_link`` and ``p_data``; the samples where its
-    buffers overflow).
+    (:func:`radiosity_usd.kernels.shadow_clip.visible_form_factor`; the samples
+    where its buffers overflow).  The BSP is in the packed layout
+    (``BSPTree.packed()``).
     Writes ``d_rad[v]`` (reflectance applied) and ``rays[v]``.
     """
     V = vpos.shape[0]
@@ -185,8 +184,8 @@ def shoot_sampled(vpos, vnrm, vrho, vrecv, vclass, sub_shot, sub_pts, sub_nrm, s
                 continue
             if cls == PENUMBRA and exact:
                 load_triangle(sub_pts, s, tri)
-                fv, _ = visible_form_factor(tri, f, px, py, pz, nx, ny, nz, eps_len, b_plane, p_link, b_tris,
-                                            p_data, clip_work)
+                fv, _ = visible_form_factor(tri, f, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris,
+                                            b_data, clip_work)
                 if fv >= 0.0:
                     f = fv
                     cls = LIT
@@ -202,8 +201,7 @@ def shoot_sampled(vpos, vnrm, vrho, vrecv, vclass, sub_shot, sub_pts, sub_nrm, s
                         continue
                     m = eps_len / dist
                     nr += 1
-                    if not bsp_occluded(ox, oy, oz, dx, dy, dz, m, 1.0 - m,
-                                        b_plane, b_front, b_back, b_first, b_count, b_tris, t_v0, t_e1, t_e2):
+                    if not bsp_occluded_packed(ox, oy, oz, dx, dy, dz, m, 1.0 - m, b_plane, b_link, b_tris, b_data):
                         seen += 1
                 f = f * seen / M
             a0 += f * sub_u[s, 0]

@@ -73,8 +73,8 @@ def tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stac
     """Scene triangles (rows of the packed BSP's ``tri_data``) that may meet
     the tetrahedron (p, s[0], s[1], s[2]) cut short by ``NEAR_REL`` of its
     height at both ends (``planes`` (5, 4), inside ``a x + b y + c z < w``), into
-    ``cand`` without repeats: those stored in the BSP nodes it reaches and not
-    wholly outside one of its planes.  Returns their count, or -1 when
+    ``cand`` without repeats: those stored in the BSP nodes it reaches (whose
+    subtree box meets its box) and not wholly outside one of its planes.  Returns their count, or -1 when
     ``cand`` or ``stack`` is too small.
     A node's own triangles lie in its plane, so they are listed only where the
     tetrahedron meets the plane (as a ray tests them only where it crosses it).
@@ -92,10 +92,21 @@ def tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stac
         pts[3 + q, 0] = s[q, 0] + NEAR_REL * (px - s[q, 0])
         pts[3 + q, 1] = s[q, 1] + NEAR_REL * (py - s[q, 1])
         pts[3 + q, 2] = s[q, 2] + NEAR_REL * (pz - s[q, 2])
+    lox = min(pts[0, 0], pts[1, 0], pts[2, 0], pts[3, 0], pts[4, 0], pts[5, 0])
+    loy = min(pts[0, 1], pts[1, 1], pts[2, 1], pts[3, 1], pts[4, 1], pts[5, 1])
+    loz = min(pts[0, 2], pts[1, 2], pts[2, 2], pts[3, 2], pts[4, 2], pts[5, 2])
+    hix = max(pts[0, 0], pts[1, 0], pts[2, 0], pts[3, 0], pts[4, 0], pts[5, 0])
+    hiy = max(pts[0, 1], pts[1, 1], pts[2, 1], pts[3, 1], pts[4, 1], pts[5, 1])
+    hiz = max(pts[0, 2], pts[1, 2], pts[2, 2], pts[3, 2], pts[4, 2], pts[5, 2])
     n_c = 0
     sp = 0
     node = 0
     while True:
+        # a subtree whose box (packed layout, kernels.bsp) misses the
+        # tetrahedron's box holds nothing that can meet it
+        if node >= 0 and (b_plane[node, 4] > hix or b_plane[node, 7] < lox or b_plane[node, 5] > hiy
+                          or b_plane[node, 8] < loy or b_plane[node, 6] > hiz or b_plane[node, 9] < loz):
+            node = -1
         if node < 0:
             if sp == 0:
                 return n_c
