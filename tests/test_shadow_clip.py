@@ -144,3 +144,48 @@ def test_many_overlapping_occluders_stay_exact():
     fb, fu = brute_visible(S, p, n, tris, N=600)
     assert hits >= 10 and 0.1 * fu < fb < 0.9 * fu
     assert f == pytest.approx(fb, abs=2e-3 * fu)
+
+
+def test_one_walk_for_all_leaves_lists_every_leafs_occluders():
+    """clip_penumbrae walks the BSP once per vertex, over the hull of the
+    vertex and the box of all its leaf subsources (shoot._leaves_occluders);
+    filtered by each leaf's planes that list must hold every occluder the
+    leaf's own walk finds, and give the same visible form factor."""
+    from radiosity_usd.kernels.shadow_clip import tetra_occluders, visible_form_factor_among
+    from radiosity_usd.kernels.shoot import REGION_CANDIDATES, _leaves_occluders
+
+    rng = np.random.default_rng(3)
+    # a 1 x 1 source at z = 0 cut into 2 x 2 x 2 leaf triangles, a soup of occluders above it
+    g = np.linspace(0.0, 1.0, 3)
+    leaves = []
+    for i in range(2):
+        for j in range(2):
+            a, b, c, d = ([g[i], g[j], 0], [g[i + 1], g[j], 0], [g[i + 1], g[j + 1], 0], [g[i], g[j + 1], 0])
+            leaves += [[a, b, c], [a, c, d]]
+    node_pts = np.ascontiguousarray(leaves, dtype=float)
+    tris = [rng.uniform([-0.5, -0.5, 0.1], [1.5, 1.5, 1.4]) + rng.normal(0, 0.15, (3, 3)) for _ in range(60)]
+    V = np.concatenate(tris)
+    packed = build_bsp(V, np.arange(V.shape[0], dtype=np.int32).reshape(-1, 3)).packed()
+    n = np.array([0.0, 0.0, -1.0])
+    checked = 0
+    for trial in range(20):
+        p = rng.uniform([-0.3, -0.3, 1.5], [1.3, 1.3, 2.0])
+        f_leaf = np.array([unoccluded(s, p, n) for s in node_pts])
+        pre = np.empty(REGION_CANDIDATES, np.int32)
+        work = make_work()
+        n_pre = _leaves_occluders(np.arange(8, dtype=np.int32), 8, f_leaf, node_pts, *p, *packed[:3],
+                                  np.empty((16, 3)), work[0], pre)
+        assert n_pre >= 0
+        for s, f in zip(node_pts, f_leaf):
+            S = np.ascontiguousarray(s)
+            own, _ = visible_form_factor(S, f, *p, *n, 1e-9, *packed, make_work())
+            shared, hits = visible_form_factor_among(S, f, *p, *n, 1e-9, *packed, make_work(), pre, n_pre)
+            assert shared == pytest.approx(own, rel=1e-12, abs=1e-15)
+            # the leaf's own walk: a subset of the shared list
+            w = make_work()
+            visible_form_factor(S, f, *p, *n, 1e-9, *packed, w)  # leaves the leaf's planes in w[3]
+            cand = np.empty(512, np.int32)
+            k = tetra_occluders(*p, S, w[3], *packed, np.empty(128, np.int64), cand, np.empty((6, 3)))
+            assert set(cand[:k]) <= set(pre[:n_pre])
+            checked += hits > 0
+    assert checked > 20  # most leaves had occluders to clip

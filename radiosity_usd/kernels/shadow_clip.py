@@ -69,6 +69,107 @@ def _clip_keep_inside(poly, n, a, b, c, w, out):
 
 
 @njit
+def _apart(planes, b_data, t):
+    """Whether triangle ``t`` (a row of ``tri_data``) has all its corners
+    outside one of the tetrahedron's five ``planes``: then it misses it."""
+    x0 = b_data[t, 0]
+    y0 = b_data[t, 1]
+    z0 = b_data[t, 2]
+    for pl in range(5):
+        a = planes[pl, 0]
+        b = planes[pl, 1]
+        c = planes[pl, 2]
+        lim = planes[pl, 3]
+        d0 = a * x0 + b * y0 + c * z0
+        if (d0 >= lim and d0 + a * b_data[t, 3] + b * b_data[t, 4] + c * b_data[t, 5] >= lim
+                and d0 + a * b_data[t, 6] + b * b_data[t, 7] + c * b_data[t, 8] >= lim):
+            return True
+    return False
+
+
+@njit
+def region_occluders(pts, n_pts, b_plane, b_link, b_tris, stack, cand):
+    """Scene triangles stored in the BSP nodes that the convex hull of
+    ``pts[:n_pts]`` reaches (the walk of :func:`tetra_occluders` with a point
+    set for the tetrahedron's six corners, and no per-triangle test), into
+    ``cand`` without repeats, in walk order.  Returns their count, or -1 when
+    ``cand`` or ``stack`` is too small.  A hull that holds several tetrahedra
+    (a vertex and all the leaf subsources of one shot) reaches every node each
+    of them reaches, with the same or a wider slack, so its list holds each
+    one's :func:`tetra_occluders` list: one walk serves them all."""
+    if b_plane.shape[0] == 0:
+        return 0
+    big = 0.0
+    lox = np.inf
+    loy = np.inf
+    loz = np.inf
+    hix = -np.inf
+    hiy = -np.inf
+    hiz = -np.inf
+    for q in range(n_pts):
+        big = max(big, abs(pts[q, 0]) + abs(pts[q, 1]) + abs(pts[q, 2]))
+        lox = min(lox, pts[q, 0])
+        loy = min(loy, pts[q, 1])
+        loz = min(loz, pts[q, 2])
+        hix = max(hix, pts[q, 0])
+        hiy = max(hiy, pts[q, 1])
+        hiz = max(hiz, pts[q, 2])
+    n_c = 0
+    sp = 0
+    node = 0
+    while True:
+        if node >= 0 and (b_plane[node, 4] > hix or b_plane[node, 7] < lox or b_plane[node, 5] > hiy
+                          or b_plane[node, 8] < loy or b_plane[node, 6] > hiz or b_plane[node, 9] < loz):
+            node = -1
+        if node < 0:
+            if sp == 0:
+                return n_c
+            sp -= 1
+            node = stack[sp]
+            continue
+        nx = b_plane[node, 0]
+        ny = b_plane[node, 1]
+        nz = b_plane[node, 2]
+        w = b_plane[node, 3]
+        slack = SLAB_REL_TOL * (abs(w) + big)
+        n_pos = 0
+        n_neg = 0
+        for q in range(n_pts):
+            d = nx * pts[q, 0] + ny * pts[q, 1] + nz * pts[q, 2] - w
+            if d > slack:
+                n_pos += 1
+            elif d < -slack:
+                n_neg += 1
+        front = b_link[node, 0]
+        back = b_link[node, 1]
+        if n_pos == n_pts:
+            node = front
+            continue
+        if n_neg == n_pts:
+            node = back
+            continue
+        first = b_link[node, 2]
+        for j in range(first, first + b_link[node, 3]):
+            t = b_tris[j]
+            seen = False
+            for i in range(n_c):
+                if cand[i] == t:
+                    seen = True
+                    break
+            if not seen:
+                if n_c == cand.shape[0]:
+                    return -1
+                cand[n_c] = t
+                n_c += 1
+        if back >= 0:
+            if sp == stack.shape[0]:
+                return -1
+            stack[sp] = back
+            sp += 1
+        node = front
+
+
+@njit
 def tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stack, cand, pts):
     """Scene triangles (rows of the packed BSP's ``tri_data``) that may meet
     the tetrahedron (p, s[0], s[1], s[2]) cut short by ``NEAR_REL`` of its
@@ -137,22 +238,7 @@ def tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stac
         first = b_link[node, 2]
         for j in range(first, first + b_link[node, 3]):
             t = b_tris[j]
-            # a triangle with all corners outside one plane misses the tetrahedron
-            apart = False
-            for pl in range(5):
-                a = planes[pl, 0]
-                b = planes[pl, 1]
-                c = planes[pl, 2]
-                lim = planes[pl, 3]
-                x0 = b_data[t, 0]
-                y0 = b_data[t, 1]
-                z0 = b_data[t, 2]
-                d0 = a * x0 + b * y0 + c * z0
-                if (d0 >= lim and d0 + a * b_data[t, 3] + b * b_data[t, 4] + c * b_data[t, 5] >= lim
-                        and d0 + a * b_data[t, 6] + b * b_data[t, 7] + c * b_data[t, 8] >= lim):
-                    apart = True
-                    break
-            if apart:
+            if _apart(planes, b_data, t):
                 continue
             seen = False
             for i in range(n_c):
@@ -208,12 +294,25 @@ def _area2(poly, n):
 
 @njit
 def visible_form_factor(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data, work):
+    """:func:`visible_form_factor_among` with the occluders found by this
+    tetrahedron's own walk (:func:`tetra_occluders`)."""
+    return visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data,
+                                     work, work[1], -1)
+
+
+@njit
+def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data, work,
+                              pre, n_pre):
     """Form factor from vertex p (unit normal n) to the part of triangle ``s``
     (3, 3) that no scene triangle hides from p, and the number of occluders
     clipped; the form factor is -1 when a fixed buffer was too small (the
     caller then keeps its estimate).  ``full`` is the caller's form factor of
     all of ``s`` (:func:`point_polygon_form_factor`), returned as it is when
-    nothing hides ``s``.  ``work`` is a :func:`make_work` tuple.
+    nothing hides ``s``.  ``work`` is a :func:`make_work` tuple.  With
+    ``n_pre >= 0``, the occluders are those of ``pre[:n_pre]`` (a
+    :func:`region_occluders` list of a hull holding the tetrahedron) that are
+    not wholly outside one of its planes, in that order; otherwise its own
+    :func:`tetra_occluders` walk finds them.
 
     Occluders count between ``NEAR_REL`` of p's height over S's plane above
     that plane and below p, so S's own mesh and the receiver's own faces do not
@@ -284,7 +383,18 @@ def visible_form_factor(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_lin
     planes[4, 1] = hy
     planes[4, 2] = hz
     planes[4, 3] = h0 + hp - NEAR_REL * hp
-    n_c = tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stack, cand, pts)
+    if n_pre >= 0:
+        n_c = 0
+        for i in range(n_pre):
+            t = pre[i]
+            if not _apart(planes, b_data, t):
+                if n_c == cand.shape[0]:
+                    n_c = -1
+                    break
+                cand[n_c] = t
+                n_c += 1
+    else:
+        n_c = tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stack, cand, pts)
     if n_c < 0:
         return -1.0, 0
     if n_c == 0:

@@ -20,8 +20,8 @@ from ._jit import njit, pjit, prange
 from .bsp import bsp_occluded_packed
 from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
+from .shadow_clip import NEAR_REL, region_occluders, visible_form_factor_among
 from .shadow_clip import make_work as make_clip_work
-from .shadow_clip import visible_form_factor
 
 #: largest subsource elongation, thesis §3.4 ("aspect ratio between 1/2 and 2"): a
 #: triangle's L^2 / 2A (longest edge over the height on it) is (r^2 + 1) / r for the
@@ -33,6 +33,10 @@ STACK = 256
 
 #: vertices per work item of shoot_hemicubes (one hemicube at a time over a block)
 VERTEX_BLOCK = 64
+
+#: occluders one vertex's shared walk over all its leaf subsources may list
+#: (clip_penumbrae); more: each leaf walks for itself
+REGION_CANDIDATES = 2048
 
 
 @njit
@@ -761,6 +765,43 @@ def flag_neighbours(elem_vertices, mixed, rings):
                         mixed[w] = r + 1
 
 
+@njit
+def _leaves_occluders(leaves, k, f_leaf, node_pts, px, py, pz, b_plane, b_link, b_tris, hull, stack, pre):
+    """One BSP walk for all of a vertex's leaf subsources (those with a form
+    factor): the occluders in the hull of p and the box of their corners, cut
+    short at both ends as each tetrahedron is (``shadow_clip.NEAR_REL``), into
+    ``pre``; their count, or -1 when ``pre`` is too small (each leaf then walks
+    for itself)."""
+    lo0 = np.inf
+    lo1 = np.inf
+    lo2 = np.inf
+    hi0 = -np.inf
+    hi1 = -np.inf
+    hi2 = -np.inf
+    for i in range(k):
+        if f_leaf[i] <= 0.0:
+            continue
+        n = leaves[i]
+        for q in range(3):
+            lo0 = min(lo0, node_pts[n, q, 0])
+            lo1 = min(lo1, node_pts[n, q, 1])
+            lo2 = min(lo2, node_pts[n, q, 2])
+            hi0 = max(hi0, node_pts[n, q, 0])
+            hi1 = max(hi1, node_pts[n, q, 1])
+            hi2 = max(hi2, node_pts[n, q, 2])
+    for c in range(8):
+        cx = hi0 if c & 1 else lo0
+        cy = hi1 if c & 2 else lo1
+        cz = hi2 if c & 4 else lo2
+        hull[c, 0] = px + NEAR_REL * (cx - px)
+        hull[c, 1] = py + NEAR_REL * (cy - py)
+        hull[c, 2] = pz + NEAR_REL * (cz - pz)
+        hull[8 + c, 0] = cx + NEAR_REL * (px - cx)
+        hull[8 + c, 1] = cy + NEAR_REL * (py - cy)
+        hull[8 + c, 2] = cz + NEAR_REL * (pz - cz)
+    return region_occluders(hull, 16, b_plane, b_link, b_tris, stack, pre)
+
+
 @pjit
 def clip_penumbrae(vpos, vnrm, vrho, vrecv,
                    node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children,
@@ -770,7 +811,7 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
     """Redo the shot for the ``flagged`` vertices (1, a penumbra: some
     subsources visible, some blocked; 2 and up, near one) with the visible part
     of each leaf subsource of :func:`shoot`'s walk for the vertex
-    (:func:`radiosity_usd.kernels.shadow_clip.visible_form_factor`: the
+    (:func:`radiosity_usd.kernels.shadow_clip.visible_form_factor_among`: the
     occluders in the tetrahedron vertex-subsource, projected onto the
     subsource and subtracted, Baum's formula on the rest).
 
@@ -791,6 +832,8 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
         if rho_lum <= 0.0:
             continue  # black: receives nothing whatever it sees
         work = make_clip_work()
+        pre = np.empty(REGION_CANDIDATES, np.int32)
+        hull = np.empty((16, 3))
         tri = np.empty((3, 3))
         ff_work = np.empty((MAX_POLY, 3))
         stack = np.empty(STACK, np.int32)
@@ -810,6 +853,7 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
                  + lum[2] * (received[v, 2] + d_rad[v, 2])) / rho_lum
         budget = tolerance * j_ref
         order = np.argsort(bring)
+        n_pre = -2  # the vertex's shared occluder list: not made yet
         a0 = 0.0
         a1 = 0.0
         a2 = 0.0
@@ -827,9 +871,12 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
             if ray:
                 spent += bring[i]
             else:
+                if n_pre == -2:
+                    n_pre = _leaves_occluders(leaves, k, f_leaf, node_pts, px, py, pz, b_plane, b_link, b_tris,
+                                              hull, work[0], pre)
                 load_triangle(node_pts, n, tri)
-                fv, c = visible_form_factor(tri, f, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris,
-                                            b_data, work)
+                fv, c = visible_form_factor_among(tri, f, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris,
+                                                  b_data, work, pre, n_pre)
                 nc += c
                 if fv < 0.0:
                     nf += 1  # a buffer overflowed: one ray
