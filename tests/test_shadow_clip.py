@@ -173,7 +173,7 @@ def test_one_walk_for_all_leaves_lists_every_leafs_occluders():
         f_leaf = np.array([unoccluded(s, p, n) for s in node_pts])
         pre = np.empty(REGION_CANDIDATES, np.int32)
         work = make_work()
-        n_pre = _leaves_occluders(np.arange(8, dtype=np.int32), 8, f_leaf, node_pts, *p, *packed[:3],
+        n_pre = _leaves_occluders(np.arange(8, dtype=np.int32), 8, f_leaf, node_pts, *p, *packed,
                                   np.empty((16, 3)), work[0], pre)
         assert n_pre >= 0
         for s, f in zip(node_pts, f_leaf):

@@ -88,18 +88,18 @@ def _apart(planes, b_data, t):
 
 
 @njit
-def region_occluders(pts, n_pts, b_plane, b_link, b_tris, stack, cand):
-    """Scene triangles stored in the BSP nodes that the convex hull of
-    ``pts[:n_pts]`` reaches (the walk of :func:`tetra_occluders` with a point
-    set for the tetrahedron's six corners, and no per-triangle test), into
-    ``cand`` without repeats, in walk order.  Returns their count, or -1 when
-    ``cand`` or ``stack`` is too small.  A hull that holds several tetrahedra
-    (a vertex and all the leaf subsources of one shot) reaches every node each
-    of them reaches, with the same or a wider slack, so its list holds each
-    one's :func:`tetra_occluders` list: one walk serves them all."""
+def _walk_occluders(pts, n_pts, big, planes, filtered, b_plane, b_link, b_tris, b_data, stack, cand):
+    """The BSP walk of :func:`region_occluders` and :func:`tetra_occluders`:
+    the triangles stored in the nodes that the convex hull of ``pts[:n_pts]``
+    reaches (whose subtree box meets the points' box, and whose plane has
+    points within ``SLAB_REL_TOL (|w| + big)`` of it or on both sides), without
+    repeats, in walk order; when ``filtered``, not those wholly outside one of
+    the five ``planes`` (:func:`_apart`).  A node's own triangles lie in its
+    plane, so they are listed only where the hull meets the plane (as a ray
+    tests them only where it crosses it).  Returns the count, or -1 when
+    ``cand`` or ``stack`` is too small."""
     if b_plane.shape[0] == 0:
         return 0
-    big = 0.0
     lox = np.inf
     loy = np.inf
     loz = np.inf
@@ -107,7 +107,6 @@ def region_occluders(pts, n_pts, b_plane, b_link, b_tris, stack, cand):
     hiy = -np.inf
     hiz = -np.inf
     for q in range(n_pts):
-        big = max(big, abs(pts[q, 0]) + abs(pts[q, 1]) + abs(pts[q, 2]))
         lox = min(lox, pts[q, 0])
         loy = min(loy, pts[q, 1])
         loz = min(loz, pts[q, 2])
@@ -118,6 +117,8 @@ def region_occluders(pts, n_pts, b_plane, b_link, b_tris, stack, cand):
     sp = 0
     node = 0
     while True:
+        # a subtree whose box (packed layout, kernels.bsp) misses the points'
+        # box holds nothing that can meet their hull
         if node >= 0 and (b_plane[node, 4] > hix or b_plane[node, 7] < lox or b_plane[node, 5] > hiy
                           or b_plane[node, 8] < loy or b_plane[node, 6] > hiz or b_plane[node, 9] < loz):
             node = -1
@@ -151,6 +152,8 @@ def region_occluders(pts, n_pts, b_plane, b_link, b_tris, stack, cand):
         first = b_link[node, 2]
         for j in range(first, first + b_link[node, 3]):
             t = b_tris[j]
+            if filtered and _apart(planes, b_data, t):
+                continue
             seen = False
             for i in range(n_c):
                 if cand[i] == t:
@@ -170,19 +173,31 @@ def region_occluders(pts, n_pts, b_plane, b_link, b_tris, stack, cand):
 
 
 @njit
+def region_occluders(pts, n_pts, b_plane, b_link, b_tris, b_data, stack, cand):
+    """Scene triangles stored in the BSP nodes that the convex hull of
+    ``pts[:n_pts]`` reaches (the walk of :func:`tetra_occluders` with a point
+    set for the tetrahedron's six corners, and no per-triangle test), into
+    ``cand`` without repeats, in walk order.  Returns their count, or -1 when
+    ``cand`` or ``stack`` is too small.  A hull that holds several tetrahedra
+    (a vertex and all the leaf subsources of one shot) reaches every node each
+    of them reaches, with the same or a wider slack, so its list holds each
+    one's :func:`tetra_occluders` list: one walk serves them all."""
+    big = 0.0
+    for q in range(n_pts):
+        big = max(big, abs(pts[q, 0]) + abs(pts[q, 1]) + abs(pts[q, 2]))
+    return _walk_occluders(pts, n_pts, big, pts, False, b_plane, b_link, b_tris, b_data, stack, cand)
+
+
+@njit
 def tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stack, cand, pts):
     """Scene triangles (rows of the packed BSP's ``tri_data``) that may meet
     the tetrahedron (p, s[0], s[1], s[2]) cut short by ``NEAR_REL`` of its
     height at both ends (``planes`` (5, 4), inside ``a x + b y + c z < w``), into
     ``cand`` without repeats: those stored in the BSP nodes it reaches (whose
-    subtree box meets its box) and not wholly outside one of its planes.  Returns their count, or -1 when
-    ``cand`` or ``stack`` is too small.
-    A node's own triangles lie in its plane, so they are listed only where the
-    tetrahedron meets the plane (as a ray tests them only where it crosses it).
+    subtree box meets its box) and not wholly outside one of its planes.
+    Returns their count, or -1 when ``cand`` or ``stack`` is too small.
     Cutting the ends keeps the receiver's plane and the source's plane, which
     the whole tetrahedron touches, from sending the walk down both sides."""
-    if b_plane.shape[0] == 0:
-        return 0
     # the six corners of the cut tetrahedron, into pts (6, 3)
     big = abs(px) + abs(py) + abs(pz)
     for q in range(3):
@@ -193,69 +208,7 @@ def tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stac
         pts[3 + q, 0] = s[q, 0] + NEAR_REL * (px - s[q, 0])
         pts[3 + q, 1] = s[q, 1] + NEAR_REL * (py - s[q, 1])
         pts[3 + q, 2] = s[q, 2] + NEAR_REL * (pz - s[q, 2])
-    lox = min(pts[0, 0], pts[1, 0], pts[2, 0], pts[3, 0], pts[4, 0], pts[5, 0])
-    loy = min(pts[0, 1], pts[1, 1], pts[2, 1], pts[3, 1], pts[4, 1], pts[5, 1])
-    loz = min(pts[0, 2], pts[1, 2], pts[2, 2], pts[3, 2], pts[4, 2], pts[5, 2])
-    hix = max(pts[0, 0], pts[1, 0], pts[2, 0], pts[3, 0], pts[4, 0], pts[5, 0])
-    hiy = max(pts[0, 1], pts[1, 1], pts[2, 1], pts[3, 1], pts[4, 1], pts[5, 1])
-    hiz = max(pts[0, 2], pts[1, 2], pts[2, 2], pts[3, 2], pts[4, 2], pts[5, 2])
-    n_c = 0
-    sp = 0
-    node = 0
-    while True:
-        # a subtree whose box (packed layout, kernels.bsp) misses the
-        # tetrahedron's box holds nothing that can meet it
-        if node >= 0 and (b_plane[node, 4] > hix or b_plane[node, 7] < lox or b_plane[node, 5] > hiy
-                          or b_plane[node, 8] < loy or b_plane[node, 6] > hiz or b_plane[node, 9] < loz):
-            node = -1
-        if node < 0:
-            if sp == 0:
-                return n_c
-            sp -= 1
-            node = stack[sp]
-            continue
-        nx = b_plane[node, 0]
-        ny = b_plane[node, 1]
-        nz = b_plane[node, 2]
-        w = b_plane[node, 3]
-        slack = SLAB_REL_TOL * (abs(w) + big)
-        n_pos = 0
-        n_neg = 0
-        for q in range(6):
-            d = nx * pts[q, 0] + ny * pts[q, 1] + nz * pts[q, 2] - w
-            if d > slack:
-                n_pos += 1
-            elif d < -slack:
-                n_neg += 1
-        front = b_link[node, 0]
-        back = b_link[node, 1]
-        if n_pos == 6:
-            node = front
-            continue
-        if n_neg == 6:
-            node = back
-            continue
-        first = b_link[node, 2]
-        for j in range(first, first + b_link[node, 3]):
-            t = b_tris[j]
-            if _apart(planes, b_data, t):
-                continue
-            seen = False
-            for i in range(n_c):
-                if cand[i] == t:
-                    seen = True
-                    break
-            if not seen:
-                if n_c == cand.shape[0]:
-                    return -1
-                cand[n_c] = t
-                n_c += 1
-        if back >= 0:
-            if sp == stack.shape[0]:
-                return -1
-            stack[sp] = back
-            sp += 1
-        node = front
+    return _walk_occluders(pts, 6, big, planes, True, b_plane, b_link, b_tris, b_data, stack, cand)
 
 
 @njit

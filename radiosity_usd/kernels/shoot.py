@@ -766,7 +766,8 @@ def flag_neighbours(elem_vertices, mixed, rings):
 
 
 @njit
-def _leaves_occluders(leaves, k, f_leaf, node_pts, px, py, pz, b_plane, b_link, b_tris, hull, stack, pre):
+def _leaves_occluders(leaves, k, f_leaf, node_pts, px, py, pz, b_plane, b_link, b_tris, b_data, hull, stack,
+                      pre):
     """One BSP walk for all of a vertex's leaf subsources (those with a form
     factor): the occluders in the hull of p and the box of their corners, cut
     short at both ends as each tetrahedron is (``shadow_clip.NEAR_REL``), into
@@ -799,7 +800,7 @@ def _leaves_occluders(leaves, k, f_leaf, node_pts, px, py, pz, b_plane, b_link, 
         hull[8 + c, 0] = cx + NEAR_REL * (px - cx)
         hull[8 + c, 1] = cy + NEAR_REL * (py - cy)
         hull[8 + c, 2] = cz + NEAR_REL * (pz - cz)
-    return region_occluders(hull, 16, b_plane, b_link, b_tris, stack, pre)
+    return region_occluders(hull, 16, b_plane, b_link, b_tris, b_data, stack, pre)
 
 
 @pjit
@@ -873,7 +874,7 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
             else:
                 if n_pre == -2:
                     n_pre = _leaves_occluders(leaves, k, f_leaf, node_pts, px, py, pz, b_plane, b_link, b_tris,
-                                              hull, work[0], pre)
+                                              b_data, hull, work[0], pre)
                 load_triangle(node_pts, n, tri)
                 fv, c = visible_form_factor_among(tri, f, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris,
                                                   b_data, work, pre, n_pre)
