@@ -42,7 +42,7 @@ import numpy as np
 
 from .errors import SolverError
 from .kernels.shadow import (LEAF_IN, LEAF_OUT, LIT, PENUMBRA, UMBRA, classify_points_tree,
-                             classify_points_volumes, shoot_sampled, triangles_meet_volumes)
+                             classify_points_volumes, plane_hull, shoot_sampled, triangles_meet_volumes)
 from .kernels.shoot import node_unshot, select_subsources
 from .meshing import LUMINANCE, ReceiverMesh, assemble_mesh, face_max_edges, meshed_forest
 from .scene import FACE_KIND_LIGHT, FACE_KIND_SURFACE, Scene
@@ -237,17 +237,6 @@ def _solid(verts, eps):
     return bool(sv[2] > 10.0 * eps)
 
 
-def _hull_points(pts):
-    if pts.shape[0] <= 12:
-        return pts
-    from scipy.spatial import ConvexHull, QhullError
-
-    try:
-        return pts[ConvexHull(pts).vertices]
-    except (QhullError, ValueError):
-        return pts
-
-
 def _split_points(verts, plane, eps):
     """The convex hull of ``verts`` cut by a plane: (front, back) point sets or None."""
     d = verts @ plane[:3] - plane[3]
@@ -263,8 +252,14 @@ def _split_points(verts, plane, eps):
     t = df[:, None] / (df[:, None] - db[None, :])
     x = pf[:, None, :] + t[..., None] * (pb[None, :, :] - pf[:, None, :])
     x = x.reshape(-1, 3)
-    front = _hull_points(np.concatenate([pf, verts[on], x]))
-    back = _hull_points(np.concatenate([pb, verts[on], x]))
+    # The two parts' corners: the corners on each side, and those of the cut
+    # face, which lies in the plane: the 2D hull of the edge crossings and the
+    # corners on the plane (the crossings of non-edges fall inside it).  A 3D
+    # hull (scipy's qhull, 1.5 ms a call) was 85 % of the area-driven traversal.
+    cut = np.ascontiguousarray(np.concatenate([verts[on], x]))
+    c = cut[plane_hull(cut, float(plane[0]), float(plane[1]), float(plane[2]), eps)]
+    front = np.concatenate([pf, c])
+    back = np.concatenate([pb, c])
     return (front if _solid(front, eps) else None), (back if _solid(back, eps) else None)
 
 
@@ -314,6 +309,11 @@ class ShadowBSP:
         planes = np.asarray(planes, float).reshape(-1, 4)
         if verts is None:
             verts = volume_vertices(planes, self.box_lo, self.box_hi, self.eps)
+        if verts.shape[0] > 4:
+            # corners where more than three planes meet come once per triple: one each
+            # (the splits below keep corners as they are, so repeats would multiply)
+            _, keep = np.unique(np.round(verts / (10.0 * self.eps)), axis=0, return_index=True)
+            verts = verts[np.sort(keep)]
         if not _solid(verts, self.eps):
             return False
         self.volumes += 1

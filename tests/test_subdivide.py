@@ -360,3 +360,30 @@ def test_adaptive_vertices_are_exact_in_the_penumbra(adaptive_sharp):
     assert err.max() < 1e-6, err.max()
     sampled = solve(scene, Settings(max_edge=0.5, subdivision="adaptive", penumbra="sampled"))
     assert vertex_errors(sampled)[0].max() > 1e-3
+
+
+def test_plane_hull_matches_qhull_on_random_planar_sets():
+    """The cut face of a split volume is the 2D hull of its points in the
+    cutting plane (kernels/shadow.plane_hull): the same corners as scipy's
+    qhull on the in-plane coordinates, with repeats and collinear points."""
+    from scipy.spatial import ConvexHull
+
+    from radiosity_usd.kernels.shadow import plane_hull
+
+    rng = np.random.default_rng(4)
+    for trial in range(100):
+        n = rng.normal(size=3)
+        n /= np.linalg.norm(n)
+        u = np.cross(n, [1.0, 0.0, 0.0])
+        u /= np.linalg.norm(u)
+        v = np.cross(n, u)
+        p2 = rng.normal(size=(int(rng.integers(3, 60)), 2))
+        if trial % 3 == 0:
+            p2 = np.concatenate([p2, p2[:5], 0.5 * (p2[:2] + p2[1:3])])  # repeats, points inside
+        pts = np.ascontiguousarray(p2[:, :1] * u + p2[:, 1:] * v + 2.0 * n)
+        got = plane_hull(pts, *n, 1e-12)
+        want = ConvexHull(p2).vertices
+        assert sorted(map(tuple, np.round(p2[got], 9))) == sorted(map(tuple, np.round(p2[want], 9)))
+    # a square with points on its edges: only the four corners
+    sq = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0, 0], [1, 0.5, 0], [0.3, 0.4, 0]], float)
+    assert sorted(plane_hull(sq, 0.0, 0.0, 1.0, 1e-9)) == [0, 1, 2, 3]

@@ -19,6 +19,7 @@ import numpy as np
 from ._jit import njit, pjit, prange
 from .bsp import bsp_occluded_packed
 from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
+from .hemicube import hemicube_frame
 from .shadow_clip import _clip_keep_inside
 from .shadow_clip import MAX_FRAGMENTS
 from .shadow_clip import make_work as make_clip_work
@@ -211,3 +212,60 @@ def shoot_sampled(vpos, vnrm, vrho, vrecv, vclass, sub_shot, sub_pts, sub_nrm, s
         d_rad[v, 1] = vrho[v, 1] * a1
         d_rad[v, 2] = vrho[v, 2] * a2
         rays[v] = nr
+
+
+@njit
+def plane_hull(pts, nx, ny, nz, eps):
+    """Indices of the convex hull's corners (counter-clockwise about n) of
+    points ``pts (m, 3)`` lying in one plane of unit normal n, by Andrew's
+    monotone chain in the plane's coordinates; points within ``eps`` (a length)
+    of the line through their neighbours are dropped, and so are repeats."""
+    m = pts.shape[0]
+    out = np.empty(0, np.int64)
+    if m == 0:
+        return out
+    # an in-plane basis (u, v)
+    fr = hemicube_frame(nx, ny, nz)
+    ux, uy, uz = fr[0, 0], fr[0, 1], fr[0, 2]
+    vx, vy, vz = fr[1, 0], fr[1, 1], fr[1, 2]
+    x = np.empty(m)
+    y = np.empty(m)
+    for i in range(m):
+        x[i] = pts[i, 0] * ux + pts[i, 1] * uy + pts[i, 2] * uz
+        y[i] = pts[i, 0] * vx + pts[i, 1] * vy + pts[i, 2] * vz
+    idx = np.argsort(y, kind="mergesort")
+    idx = idx[np.argsort(x[idx], kind="mergesort")]
+    hull = np.empty(2 * m + 1, np.int64)
+    k = 0
+    for half in range(2):
+        start = k
+        for jj in range(m):
+            i = idx[jj] if half == 0 else idx[m - 1 - jj]
+            while k >= start + 2:
+                a = hull[k - 2]
+                b = hull[k - 1]
+                ex = x[b] - x[a]
+                ey = y[b] - y[a]
+                el = math.sqrt(ex * ex + ey * ey)
+                # the signed distance of point i from the line a-b (left is positive)
+                if el <= eps:
+                    k -= 1  # b repeats a
+                    continue
+                d = (ex * (y[i] - y[a]) - ey * (x[i] - x[a])) / el
+                if d <= eps:
+                    k -= 1
+                else:
+                    break
+            hull[k] = i
+            k += 1
+        k -= 1  # the last point of each half starts the other
+    if k < 1:
+        k = 1
+    # drop a last corner that repeats the first (all points within eps)
+    out = hull[:k].copy()
+    if k == 2:
+        dx = x[out[1]] - x[out[0]]
+        dy = y[out[1]] - y[out[0]]
+        if math.sqrt(dx * dx + dy * dy) <= eps:
+            out = out[:1].copy()
+    return out
