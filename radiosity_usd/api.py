@@ -210,9 +210,10 @@ def bake(
     resolved = None
     if settings is None:
         settings, resolved, settings_prim = resolve_bake_settings(input_path, overrides)
-        if resolved.get("form_factor_threshold") is not None:
+        if resolved.get("form_factor_threshold") is not None and settings.subdivision != "adaptive":
             logging.getLogger("radiosity_usd").warning(
-                "formFactorThreshold is not used yet: receivers are meshed uniformly to the maximum edge")
+                "formFactorThreshold is used by the adaptive subdivision only: receivers are meshed uniformly "
+                "to the maximum edge")
         if flatten is None:
             flatten = bool(resolved.get("flatten") or False)
     flatten = bool(flatten)

@@ -33,6 +33,13 @@ def _positive(text: str) -> float:
     return v
 
 
+def _fraction(text: str) -> float:
+    v = float(text)
+    if not 0 < v <= 1:
+        raise argparse.ArgumentTypeError(f"must lie in (0, 1], got {text}")
+    return v
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="radiosity-usd", description="Bake diffuse radiosity into USD.")
     p.add_argument("--version", action="version", version=f"radiosity-usd {__version__}")
@@ -63,6 +70,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--near-distance", type=_positive, help="normalised distance below which subsources are split per receiver (default 1.0)")
     b.add_argument("--crease-angle", type=float, help="degrees; vertices split where faces meet more sharply (default 20)")
     b.add_argument("--area-threshold", type=_positive, help="smallest element area in m^2 (default: no bound)")
+    b.add_argument("--form-factor-threshold", type=_fraction, metavar="F",
+                   help="with --subdivision adaptive: split receiving elements while their form factor from the "
+                        "shooting patch exceeds F, in (0, 1] (thesis 6.4; default: off)")
     b.add_argument("--visibility", choices=("rays", "hemicube+rays", "auto"),
                    help="visibility test: a BSP ray per pair, the hemicube pre-test with rays where it is "
                         "ambiguous, or per shot whichever is predicted cheaper (default rays)")
@@ -89,7 +99,8 @@ def _cmd_bake(args) -> int:
     overrides = {
         key: getattr(args, key)
         for key in ("method", "max_edge", "tolerance", "max_shots", "max_subsource_power", "max_subsource_edge",
-                    "near_distance", "crease_angle", "area_threshold", "visibility", "hemicube_resolution",
+                    "near_distance", "crease_angle", "area_threshold", "form_factor_threshold", "visibility",
+                    "hemicube_resolution",
                     "subdivision", "penumbra", "penumbra_tolerance")
     }
     from .progress import bake_progress, closing_after

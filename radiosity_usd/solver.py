@@ -99,6 +99,11 @@ class Settings:
     area_threshold: float | None = None
     """Smallest element area (m^2) the mesher may make (thesis §6.4); per-prim
     ``radiosity:minElementArea`` takes precedence; None: no bound."""
+    form_factor_threshold: float | None = None
+    """Thesis §6.4, adaptive subdivision only: a receiving element whose form
+    factor from the shooting patch (unoccluded, the patch's area weighed by
+    reciprocity) exceeds this is split until it no longer does or
+    ``area_threshold`` stops it, in (0, 1]; None: no form-factor refinement."""
     visibility: str = "rays"
     """How a subsource/vertex pair's visibility is decided (thesis ch. 4):
     ``"rays"`` one BSP ray per pair; ``"hemicube+rays"`` the §4.1 item-buffer
@@ -137,6 +142,9 @@ class Settings:
                 raise SolverError(f"setting {name} must be a positive length in metres, got {v!r}")
         if s.area_threshold is not None and not (math.isfinite(s.area_threshold) and s.area_threshold > 0):
             raise SolverError(f"setting area_threshold must be a positive area in m^2, got {s.area_threshold!r}")
+        if s.form_factor_threshold is not None and not (math.isfinite(s.form_factor_threshold)
+                                                        and 0 < s.form_factor_threshold <= 1):
+            raise SolverError(f"setting form_factor_threshold must lie in (0, 1], got {s.form_factor_threshold!r}")
         if not (0 < s.tolerance < 1):
             raise SolverError(f"setting tolerance must lie in (0, 1), got {s.tolerance!r}")
         if not (math.isfinite(s.penumbra_tolerance) and 0 < s.penumbra_tolerance < 1):

@@ -42,7 +42,8 @@ import numpy as np
 
 from .errors import SolverError
 from .kernels.shadow import (LEAF_IN, LEAF_OUT, LIT, PENUMBRA, UMBRA, classify_points_tree,
-                             classify_points_volumes, plane_hull, shoot_sampled, triangles_meet_volumes)
+                             classify_points_volumes, patch_form_factors, plane_hull, shoot_sampled,
+                             triangles_meet_volumes)
 from .kernels.shoot import node_unshot, select_subsources
 from .meshing import LUMINANCE, ReceiverMesh, assemble_mesh, face_max_edges, meshed_forest
 from .scene import FACE_KIND_LIGHT, FACE_KIND_SURFACE, Scene
@@ -894,7 +895,8 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
             scale = float(np.max(((received + d_rad) @ lum)[mesh.vertex_receiver], initial=0.0))
             if scale <= 0 or mesh.n_elements >= opts.max_elements:
                 break
-            mark = _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples, eps_len, eps, bsp)
+            mark = _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples, eps_len, eps, bsp,
+                         settings.form_factor_threshold)
             if mark is None:
                 break
             raw_marked, raw_ok = mark
@@ -958,8 +960,33 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
     return Solution(mesh=mesh, radiosity=mesh.vertex_emission + received, settings=settings, stats=stats)
 
 
-def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples, eps_len, eps, bsp):
-    """Elements to split in this round: (raw ids to split, raw ids that passed)."""
+def element_patch_form_factors(mesh, elements, shot):
+    """Unoccluded form factor from the shot's patch (the union of its subsource
+    triangles, area A) to each of the ``elements`` (area a, centroid c, facing
+    its vertex normal): F(patch -> e) = F(c -> patch) a / A by reciprocity,
+    F(c -> patch) by Baum's formula (thesis §6.4's form factor "between two
+    surfaces", the source taken as wholly visible)."""
+    ev = mesh.element_vertices[elements]
+    P = mesh.ref_points[mesh.vertex_point[ev]]  # (C, 3, 3)
+    cen = np.ascontiguousarray(P.mean(axis=1))
+    nrm = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
+    nrm /= np.maximum(np.linalg.norm(nrm, axis=1), 1e-300)[:, None]
+    side = np.sign(np.einsum("ij,ij->i", nrm, mesh.vertex_normal[ev[:, 0]]))
+    nrm = np.ascontiguousarray(nrm * np.where(side == 0, 1.0, side)[:, None])
+    sub = shot.sub_pts
+    area = 0.5 * float(np.linalg.norm(np.cross(sub[:, 1] - sub[:, 0], sub[:, 2] - sub[:, 0]), axis=1).sum())
+    f = np.zeros(cen.shape[0])
+    if area <= 0 or cen.shape[0] == 0:
+        return f
+    patch_form_factors(cen, nrm, np.ascontiguousarray(sub), np.ascontiguousarray(shot.sub_nrm), f)
+    return f * mesh.element_area[elements] / area
+
+
+def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples, eps_len, eps, bsp,
+          ff_threshold=None):
+    """Elements to split in this round: (raw ids to split, raw ids that passed).
+    With ``ff_threshold`` (thesis §6.4) also those whose form factor from the
+    shooting patch exceeds it (:func:`element_patch_form_factors`)."""
     ev = mesh.element_vertices
     raw = mesh.element_raw
     cand = mesh.vertex_receiver[ev[:, 0]] & ~tested[raw] & (mesh.element_area >= 2.0 * face_min_area[mesh.element_face])
@@ -999,6 +1026,8 @@ def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples,
     if opts.change_tolerance is not None:
         change = dl[ev[ci]].max(axis=1) - dl[ev[ci]].min(axis=1)
         split |= any_pen & (change > opts.change_tolerance * scale)
+    if ff_threshold is not None:
+        split |= element_patch_form_factors(mesh, ci, shot) > ff_threshold
     # a penumbra hidden between the vertices (none of them in it) is found by
     # clipping the element with the penumbra volumes
     hide = ~split & ~any_pen & ~(vcls == UMBRA).all(axis=1)

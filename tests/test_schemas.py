@@ -36,7 +36,7 @@ ROOT = Path(__file__).resolve().parents[1]
 SCHEMA_SOURCE = ROOT / "schemas" / "schema.usda"
 
 #: settings keys that are not (yet) fields of solver.Settings
-EXTRA_KEYS = {"form_factor_threshold", "flatten"}
+EXTRA_KEYS = {"flatten"}
 
 
 def run_gen_schema(source: Path, out_dir: Path, *, validate: bool) -> subprocess.CompletedProcess:

@@ -387,3 +387,51 @@ def test_plane_hull_matches_qhull_on_random_planar_sets():
     # a square with points on its edges: only the four corners
     sq = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0.5, 0, 0], [1, 0.5, 0], [0.3, 0.4, 0]], float)
     assert sorted(plane_hull(sq, 0.0, 0.0, 1.0, 1e-9)) == [0, 1, 2, 3]
+
+
+def _square_ff_quadrature(c, n, half, z, m=120):
+    """Unoccluded form factor from points c (K, 3) with unit normals n (K, 3) to
+    the square |x|, |y| <= half at height z facing +z (midpoint rule, m x m)."""
+    g = (np.arange(m) + 0.5) / m * 2 * half - half
+    qx, qy = [a.ravel() for a in np.meshgrid(g, g)]
+    q = np.stack([qx, qy, np.full(qx.size, z)], axis=1)
+    d = c[:, None, :] - q[None]  # source to point
+    r2 = (d * d).sum(axis=2)
+    cos_s = np.clip(d[..., 2], 0, None) / np.sqrt(r2)
+    cos_r = np.clip(-(d * n[:, None, :]).sum(axis=2), 0, None) / np.sqrt(r2)
+    return (cos_s * cos_r / (np.pi * r2)).sum(axis=1) * (2 * half) ** 2 / q.shape[0]
+
+
+def test_form_factor_threshold_refines_until_every_element_is_below_it():
+    """Thesis §6.4: with formFactorThreshold t (the gradient test switched off),
+    receiving elements are split until their form factor from the source
+    patch, F(S -> e) = F(c_e -> S) a_e / A_S, is at most t: checked against an
+    independent quadrature of the point-to-square kernel.  Elements far from
+    the source stay coarse."""
+    from radiosity_usd.subdivide import AdaptiveOptions, solve_adaptive
+
+    half, zr, t = 0.1, 0.3, 0.01
+    pts = np.array(_square(0, 0, 0, half, True) + _square(0, 0, zr, 1.0, False), float)
+    scene = scene_from_polygons(pts, [[0, 1, 2, 3], [4, 5, 6, 7]], reflectance=[[0] * 3, [0.5] * 3],
+                                emission=[[1 / math.pi] * 3, [0] * 3])
+    off = AdaptiveOptions(tolerance=1e6)  # no gradient refinement
+    base = dict(max_edge=0.5, subdivision="adaptive", max_shots=2)
+    plain = solve_adaptive(scene, Settings(**base), options=off)
+    sol = solve_adaptive(scene, Settings(form_factor_threshold=t, **base), options=off)
+    m = sol.mesh
+    rec = np.flatnonzero(m.element_face == 1)
+    P = m.ref_points[m.vertex_point[m.element_vertices[rec]]]
+    c = P.mean(axis=1)
+    n = np.tile([0.0, 0.0, -1.0], (rec.size, 1))
+    f = _square_ff_quadrature(c, n, half, 0.0) * m.element_area[rec] / (2 * half) ** 2
+    big = m.element_area[rec] >= 2 * sol.stats["min_element_area"]
+    assert f[big].max() <= t * (1 + 1e-3), f.max()
+    assert f.max() > 0.3 * t  # split just until below t: bisection halves an element's share
+    plain_areas = plain.mesh.element_area[plain.mesh.element_face == 1]
+    assert m.n_elements > plain.mesh.n_elements
+    assert m.element_area[rec].min() <= plain_areas.min() / 8  # three or more bisections under the source
+    # far from the source the coarse elements stay
+    far = np.linalg.norm(c[:, :2], axis=1) > 0.9
+    assert m.element_area[rec][far].max() == pytest.approx(plain_areas.max(), rel=1e-12)
+    with pytest.raises(Exception, match="form_factor_threshold"):
+        solve(scene, Settings(form_factor_threshold=1.5, **base))

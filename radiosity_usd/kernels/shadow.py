@@ -269,3 +269,25 @@ def plane_hull(pts, nx, ny, nz, eps):
         if math.sqrt(dx * dx + dy * dy) <= eps:
             out = out[:1].copy()
     return out
+
+
+@pjit
+def patch_form_factors(pts, nrm, sub_pts, sub_nrm, out):
+    """``out[i]``: the unoccluded form factor from point ``pts[i]`` (unit normal
+    ``nrm[i]``) to the union of the triangles ``sub_pts (k, 3, 3)`` (unit
+    normals ``sub_nrm``; a triangle the point is behind counts 0), by Baum's
+    formula per triangle (the parts behind the point's tangent plane clipped)."""
+    n = pts.shape[0]
+    k = sub_pts.shape[0]
+    for i in prange(n):
+        work = np.empty((MAX_POLY, 3))
+        f = 0.0
+        for s in range(k):
+            cx = (sub_pts[s, 0, 0] + sub_pts[s, 1, 0] + sub_pts[s, 2, 0]) / 3.0
+            cy = (sub_pts[s, 0, 1] + sub_pts[s, 1, 1] + sub_pts[s, 2, 1]) / 3.0
+            cz = (sub_pts[s, 0, 2] + sub_pts[s, 1, 2] + sub_pts[s, 2, 2]) / 3.0
+            if sub_nrm[s, 0] * (pts[i, 0] - cx) + sub_nrm[s, 1] * (pts[i, 1] - cy) + sub_nrm[s, 2] * (pts[i, 2] - cz) <= 0.0:
+                continue
+            f += point_polygon_form_factor(sub_pts[s], 3, pts[i, 0], pts[i, 1], pts[i, 2],
+                                           nrm[i, 0], nrm[i, 1], nrm[i, 2], work)
+        out[i] = f
