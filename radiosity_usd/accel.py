@@ -88,6 +88,13 @@ SPLIT_COSTS = ("sah", "balance")
 #: heuristic (relative to the node's box area).
 SAH_TRAVERSAL = 1.0
 
+#: Nodes with more triangle references than this choose by the balance rule
+#: even with ``split_cost="sah"``: the heuristic's box areas per candidate cost
+#: (references x candidates) memory and time, and near the root of a large
+#: scene (the corpus' 708k-triangle chess set) balance and few splits matter
+#: more than the areas.
+SAH_MAX_REFERENCES = 4096
+
 
 @dataclass
 class BSPTree:
@@ -251,7 +258,8 @@ def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
         A n_on`` (``A`` the bounding-box area of the node's triangles, ``A_f``,
         ``A_b`` of those in front and behind, ``n_on`` the ones on the plane);
         ``"balance"``: ``SPLIT_WEIGHT * n_split + |n_front - n_back|``.  In-plane
-        splits of a handed-down coplanar set always use ``balance``.
+        splits of a handed-down coplanar set, and nodes with more than
+        ``SAH_MAX_REFERENCES`` references, always use ``balance``.
     leaf_size : nodes with at most this many triangles (and more than one)
         become bucket leaves instead of being split further.
     max_depth : depth cap (at most :data:`MAX_DEPTH`, the kernels' stack).
@@ -384,14 +392,20 @@ def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
         n_back = np.add.reduceat(neg.astype(np.int64), starts, axis=0)
         n_split = np.add.reduceat((pos & neg).astype(np.int64), starts, axis=0)
         cost = (SPLIT_WEIGHT * n_split + np.abs(n_front - n_back)).astype(np.float64)
-        if split_cost == "sah" and by_tri.any():
-            area_f = _box_areas(pos, tri_lo[ref_tri], tri_hi[ref_tri], starts)
-            area_b = _box_areas(neg, tri_lo[ref_tri], tri_hi[ref_tri], starts)
-            area = _box_areas(None, tri_lo[ref_tri], tri_hi[ref_tri], starts)[:, None]
-            n_on = counts[:, None] - (n_front + n_back - n_split)
-            sah = (SAH_TRAVERSAL * (area_f + area_b) + area_f * n_front + area_b * n_back
-                   + area * n_on) / np.maximum(area, np.finfo(np.float64).tiny)
-            cost = np.where(by_tri[:, None], sah, cost)
+        sah_node = by_tri & (counts <= SAH_MAX_REFERENCES)
+        if split_cost == "sah" and sah_node.any():
+            # the nodes' references are contiguous (sorted by node): take those of the SAH nodes
+            nodes = np.flatnonzero(sah_node)
+            refs = np.flatnonzero(sah_node[ref_node])
+            sub_starts = np.cumsum(counts[nodes]) - counts[nodes]
+            lo, hi = tri_lo[ref_tri[refs]], tri_hi[ref_tri[refs]]
+            area_f = _box_areas(pos[refs], lo, hi, sub_starts)
+            area_b = _box_areas(neg[refs], lo, hi, sub_starts)
+            area = _box_areas(None, lo, hi, sub_starts)[:, None]
+            nf, nb, ns = n_front[nodes], n_back[nodes], n_split[nodes]
+            n_on = counts[nodes, None] - (nf + nb - ns)
+            cost[nodes] = (SAH_TRAVERSAL * (area_f + area_b) + area_f * nf + area_b * nb
+                           + area * n_on) / np.maximum(area, np.finfo(np.float64).tiny)
         # an edge split must pay: cost below the node's triangle count
         cost[:, :k][by_edge[:, None] & (cost[:, :k] >= counts[:, None])] = np.inf
         best = np.argmin(cost[:, :k], axis=1)  # first minimum: deterministic
