@@ -960,26 +960,22 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
     return Solution(mesh=mesh, radiosity=mesh.vertex_emission + received, settings=settings, stats=stats)
 
 
-def element_patch_form_factors(mesh, elements, shot):
+def element_patch_form_factors(cen, nrm, recv_nrm, area, shot):
     """Unoccluded form factor from the shot's patch (the union of its subsource
-    triangles, area A) to each of the ``elements`` (area a, centroid c, facing
-    its vertex normal): F(patch -> e) = F(c -> patch) a / A by reciprocity,
-    F(c -> patch) by Baum's formula (thesis §6.4's form factor "between two
-    surfaces", the source taken as wholly visible)."""
-    ev = mesh.element_vertices[elements]
-    P = mesh.ref_points[mesh.vertex_point[ev]]  # (C, 3, 3)
-    cen = np.ascontiguousarray(P.mean(axis=1))
-    nrm = np.cross(P[:, 1] - P[:, 0], P[:, 2] - P[:, 0])
-    nrm /= np.maximum(np.linalg.norm(nrm, axis=1), 1e-300)[:, None]
-    side = np.sign(np.einsum("ij,ij->i", nrm, mesh.vertex_normal[ev[:, 0]]))
+    triangles, area A) to elements of centroids ``cen``, unit normals ``nrm``
+    (turned to face ``recv_nrm``, a vertex normal of each) and areas ``area``:
+    F(patch -> e) = F(c -> patch) a / A by reciprocity, F(c -> patch) by Baum's
+    formula (thesis §6.4's form factor "between two surfaces", the source taken
+    as wholly visible)."""
+    side = np.sign(np.einsum("ij,ij->i", nrm, recv_nrm))
     nrm = np.ascontiguousarray(nrm * np.where(side == 0, 1.0, side)[:, None])
     sub = shot.sub_pts
-    area = 0.5 * float(np.linalg.norm(np.cross(sub[:, 1] - sub[:, 0], sub[:, 2] - sub[:, 0]), axis=1).sum())
+    src_area = 0.5 * float(np.linalg.norm(np.cross(sub[:, 1] - sub[:, 0], sub[:, 2] - sub[:, 0]), axis=1).sum())
     f = np.zeros(cen.shape[0])
-    if area <= 0 or cen.shape[0] == 0:
+    if src_area <= 0 or cen.shape[0] == 0:
         return f
-    patch_form_factors(cen, nrm, np.ascontiguousarray(sub), np.ascontiguousarray(shot.sub_nrm), f)
-    return f * mesh.element_area[elements] / area
+    patch_form_factors(np.ascontiguousarray(cen), nrm, np.ascontiguousarray(sub), np.ascontiguousarray(shot.sub_nrm), f)
+    return f * area / src_area
 
 
 def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples, eps_len, eps, bsp,
@@ -1027,7 +1023,8 @@ def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples,
         change = dl[ev[ci]].max(axis=1) - dl[ev[ci]].min(axis=1)
         split |= any_pen & (change > opts.change_tolerance * scale)
     if ff_threshold is not None:
-        split |= element_patch_form_factors(mesh, ci, shot) > ff_threshold
+        f_patch = element_patch_form_factors(cen, nrm, mesh.vertex_normal[ev[ci, 0]], mesh.element_area[ci], shot)
+        split |= f_patch > ff_threshold
     # a penumbra hidden between the vertices (none of them in it) is found by
     # clipping the element with the penumbra volumes
     hide = ~split & ~any_pen & ~(vcls == UMBRA).all(axis=1)
