@@ -12,7 +12,8 @@ the baked vertex values interpolated linearly over the output triangles,
 against the exact answer there (the emitter clipped by the projected blocker,
 Baum's formula: tests/exact_penumbra.py).  L1 relative error = sum |diff| /
 sum exact, against the receiver's vertex count, for uniform meshes (bisection
-levels) and adaptive meshes (refinement tolerances).
+levels) and adaptive meshes (refinement tolerances), these with their new
+points on the light's shadow boundaries (the default) and at edge midpoints.
 
 *fig54*: for samples/box_under_light.usda and samples/chair_under_light.usda,
 input polygons, output polygons (shadow fragments), source pieces and seconds
@@ -43,7 +44,7 @@ from radiosity_usd.solver import Settings, solve  # noqa: E402
 from radiosity_usd.subdivide import AdaptiveOptions, shadow_fragments, solve_adaptive  # noqa: E402
 
 UNIFORM_EDGES = (0.2, 0.1, 0.0707, 0.05, 0.0354, 0.025)
-ADAPTIVE_TOLERANCES = (1e-5, 3e-6, 1e-6, 3e-7, 1e-7, 3e-8)
+ADAPTIVE_TOLERANCES = (1e-5, 3e-6, 1e-6, 7e-7, 5e-7, 3e-7, 1e-7, 3e-8)
 
 
 def _receiver_error(scene, sol, n=100_000, seed=0):
@@ -82,27 +83,35 @@ def error_sweep(uniform_edges=UNIFORM_EDGES, tolerances=ADAPTIVE_TOLERANCES):
         err, nv = _receiver_error(scene, sol)
         rows.append(dict(method="uniform", max_edge=h, receiver_vertices=nv, l1=err, seconds=dt))
         print(json.dumps(rows[-1]), file=sys.stderr)
-    for tol in tolerances:
-        t = time.perf_counter()
-        sol = solve_adaptive(scene, Settings(max_edge=0.5), options=AdaptiveOptions(tolerance=tol))
-        dt = time.perf_counter() - t
-        err, nv = _receiver_error(scene, sol)
-        rows.append(dict(method="adaptive", tolerance=tol, max_edge=0.5, receiver_vertices=nv, l1=err, seconds=dt,
-                         refinement_rounds=sol.stats["refinement_rounds"]))
-        print(json.dumps(rows[-1]), file=sys.stderr)
+    # "adaptive": the default, new points on the light's shadow boundaries where they cross an
+    # edge; "adaptive_midpoints": every split at the edge's midpoint (boundary_split=None)
+    for method, split in (("adaptive", AdaptiveOptions.boundary_split), ("adaptive_midpoints", None)):
+        for tol in tolerances:
+            t = time.perf_counter()
+            sol = solve_adaptive(scene, Settings(max_edge=0.5),
+                                 options=AdaptiveOptions(tolerance=tol, boundary_split=split))
+            dt = time.perf_counter() - t
+            err, nv = _receiver_error(scene, sol)
+            rows.append(dict(method=method, tolerance=tol, max_edge=0.5, receiver_vertices=nv, l1=err, seconds=dt,
+                             refinement_rounds=sol.stats["refinement_rounds"]))
+            print(json.dumps(rows[-1]), file=sys.stderr)
     target = 1e-3
-    u = [r for r in rows if r["method"] == "uniform" and r["l1"] <= target]
-    a = [r for r in rows if r["method"] == "adaptive" and r["l1"] <= target]
-    summary = dict(target_l1=target,
-                   uniform_vertices=min((r["receiver_vertices"] for r in u), default=None),
-                   adaptive_vertices=min((r["receiver_vertices"] for r in a), default=None))
-    if summary["uniform_vertices"] and summary["adaptive_vertices"]:
-        summary["ratio"] = summary["uniform_vertices"] / summary["adaptive_vertices"]
+
+    def fewest(method):
+        return min((r["receiver_vertices"] for r in rows if r["method"] == method and r["l1"] <= target), default=None)
+
+    summary = dict(target_l1=target, uniform_vertices=fewest("uniform"), adaptive_vertices=fewest("adaptive"),
+                   adaptive_midpoints_vertices=fewest("adaptive_midpoints"))
+    for key, name in (("ratio", "adaptive_vertices"), ("ratio_midpoints", "adaptive_midpoints_vertices")):
+        if summary["uniform_vertices"] and summary[name]:
+            summary[key] = summary["uniform_vertices"] / summary[name]
     return rows, summary
 
 
 def fig54(names=("box_under_light", "chair_under_light")):
     rows = []
+    # the first traversal of a process loads the kernels: once, untimed, on the small scene
+    shadow_fragments(read_stage(ROOT / "samples" / f"{names[0]}.usda"), "area_driven")
     for name in names:
         scene = read_stage(ROOT / "samples" / f"{name}.usda")
         for method in ("chin_feiner", "area_driven"):
@@ -123,7 +132,7 @@ def chart(rows, path):
         print("matplotlib is not installed: no chart", file=sys.stderr)
         return
     fig, ax = plt.subplots(figsize=(6, 4))
-    for method, style in (("uniform", "o-"), ("adaptive", "s-")):
+    for method, style in (("uniform", "o-"), ("adaptive", "s-"), ("adaptive_midpoints", "^--")):
         r = sorted((x for x in rows if x["method"] == method), key=lambda x: x["receiver_vertices"])
         ax.loglog([x["receiver_vertices"] for x in r], [x["l1"] for x in r], style, label=method)
     ax.axhline(1e-3, color="grey", lw=0.8, ls="--", label="0.1 % L1")

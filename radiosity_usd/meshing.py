@@ -10,6 +10,9 @@ both of its sides, the result has no T-junctions ("shared edges split
 identically on both sides"), and every new point is the exact midpoint of two
 existing points, so it lies on the original surface.  Bisection of the longest
 edge never lets the smallest angle fall below half the smallest input angle.
+(The adaptive solver may instead put a new point where a shadow boundary
+crosses the edge, :meth:`Forest.refine_marked`'s ``split_at``: still on the
+edge, so on the surface and conforming, but without that angle bound.)
 
 Each split is recorded as a binary tree (a node per triangle ever made); the
 leaves are the *elements*.  Nodes are numbered in depth-first pre-order, face
@@ -54,7 +57,7 @@ class ReceiverMesh:
     # refined points, shared topology (before vertex splitting)
     ref_points: np.ndarray  # (Q, 3) world metres
     ref_local: np.ndarray  # (Q, 3) local stage units of the owning prim
-    ref_parents: np.ndarray  # (Q, 2) int32, the two points a midpoint came from; -1 for scene points
+    ref_parents: np.ndarray  # (Q, 2) int32, the ends of the edge a new point split; -1 for scene points
     # vertices
     vertex_point: np.ndarray  # (V,) int32 refined point
     vertex_sample: np.ndarray  # (V, 3) where the vertex's radiosity is evaluated (see sample_positions)
@@ -255,15 +258,17 @@ class Forest:
         b = self.cur[rows, (lmax + 1) % 3]
         return top, a, b
 
-    def refine_marked(self, need):
+    def refine_marked(self, need, split_at=None):
         """Split every leaf row with ``need`` at its longest edge, with conforming closure.
-        Returns the number of new points."""
+        ``split_at(pa, pb)``, if given, returns for every edge to split (its end points,
+        ``(E, 3)`` each) the parameter t of the new point ``pa + t (pb - pa)``; else the
+        new points are midpoints.  Returns the number of new points."""
         rows, top, lmax = self._edges()
         if not np.any(need):
             return 0
-        return self._round(rows, lmax, need)
+        return self._round(rows, lmax, need, split_at)
 
-    def _round(self, rows, lmax, need):
+    def _round(self, rows, lmax, need, split_at=None):
         cur = self.cur
         pts = self.pts
         a, b, c = cur[:, 0], cur[:, 1], cur[:, 2]
@@ -280,12 +285,22 @@ class Forest:
             if extra.size == 0:
                 break
             marked = np.union1d(marked, extra)
-        # one midpoint per marked edge
+        # one new point per marked edge: its midpoint, or where split_at puts it
+        # (the edge key orders its ends, so both triangles of an edge get the same point)
         ma = (marked >> 32).astype(np.int64)
         mb = (marked & 0xFFFFFFFF).astype(np.int64)
         base = pts.shape[0]
-        self.pts = np.concatenate([pts, 0.5 * (pts[ma] + pts[mb])])
-        self.loc = np.concatenate([self.loc, 0.5 * (self.loc[ma] + self.loc[mb])])
+        new_pts = 0.5 * (pts[ma] + pts[mb])
+        new_loc = 0.5 * (self.loc[ma] + self.loc[mb])
+        if split_at is not None:
+            t = np.asarray(split_at(pts[ma], pts[mb]), float)
+            off = t != 0.5
+            if off.any():
+                to = t[off][:, None]
+                new_pts[off] = pts[ma[off]] + to * (pts[mb[off]] - pts[ma[off]])
+                new_loc[off] = self.loc[ma[off]] + to * (self.loc[mb[off]] - self.loc[ma[off]])
+        self.pts = np.concatenate([pts, new_pts])
+        self.loc = np.concatenate([self.loc, new_loc])
         self.parents = np.concatenate([self.parents, np.stack([ma, mb], axis=1).astype(np.int32)])
         pos = np.searchsorted(marked, keys)
         posc = np.minimum(pos, marked.size - 1)

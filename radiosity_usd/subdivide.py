@@ -42,7 +42,7 @@ import numpy as np
 
 from .errors import SolverError
 from .kernels.shadow import (LEAF_IN, LEAF_OUT, LIT, PENUMBRA, UMBRA, classify_points_tree,
-                             classify_points_volumes, patch_form_factors, plane_hull, shoot_sampled,
+                             classify_points_volumes, edge_boundary_splits, patch_form_factors, plane_hull, shoot_sampled,
                              triangles_meet_volumes)
 from .kernels.shoot import node_unshot, select_subsources
 from .meshing import LUMINANCE, ReceiverMesh, assemble_mesh, face_max_edges, meshed_forest
@@ -381,6 +381,97 @@ class ShadowBSP:
         return out
 
 
+def _box_corners(lo, hi):
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])], float)
+
+
+def _emit(out, plane):
+    out.plane.append(plane)
+    out.front.append(LEAF_OUT)
+    out.back.append(LEAF_OUT)
+    return len(out.plane) - 1
+
+
+def _put(out, root_slot, slot, value):
+    node, side = slot
+    if node is None:
+        root_slot[0] = value
+    elif side == 0:
+        out.front[node] = value
+    else:
+        out.back[node] = value
+
+
+def _restrict_into(out, tree, n, verts, root_slot, slot):
+    """Copy ``tree``'s subtree ``n`` restricted to the cell ``verts`` into ``out`` at ``slot``."""
+    stack = [(n, verts, slot)]
+    while stack:
+        n, vs, sl = stack.pop()
+        while n >= 0:
+            f, b = _split_points(vs, tree.plane[n], tree.eps)
+            if f is None and b is None:  # pragma: no cover - a cell is never empty
+                n = LEAF_OUT
+            elif b is None:
+                n = tree.front[n]
+            elif f is None:
+                n = tree.back[n]
+            else:
+                break
+        if n < 0:
+            _put(out, root_slot, sl, n)
+            continue
+        k = _emit(out, tree.plane[n])
+        _put(out, root_slot, sl, k)
+        stack.append((tree.back[n], b, (k, 1)))
+        stack.append((tree.front[n], f, (k, 0)))
+
+
+def merge_shadow_trees(a: ShadowBSP, b: ShadowBSP, op: str) -> ShadowBSP:
+    """The union (``op="union"``) or intersection (``"intersection"``) of two
+    shadow BSP trees as a new tree, by merging them (Naylor, Amanatides and
+    Thibault 1990, as the thesis' §5.5 does after a fork): ``a``'s nodes are
+    followed down, each with the convex cell it bounds (a point set, from the
+    scene box), and where ``a`` reaches a leaf that does not decide the answer
+    (*out* for a union, *in* for an intersection) the part of ``b`` inside
+    that cell is copied there, without the nodes whose plane misses the cell.
+    Nodes of ``a`` whose plane misses their cell are dropped too."""
+    if op not in ("union", "intersection"):
+        raise ValueError(f"merge_shadow_trees: op must be union or intersection, got {op!r}")
+    decides, passes = (LEAF_IN, LEAF_OUT) if op == "union" else (LEAF_OUT, LEAF_IN)
+    out = ShadowBSP(a.box_lo, a.box_hi, a.eps)
+    out.volumes = a.volumes + b.volumes
+    root_slot = [LEAF_OUT]
+    stack = [(a.root, b.root, _box_corners(a.box_lo, a.box_hi), (None, 0))]
+    while stack:
+        na, nb, vs, sl = stack.pop()
+        if na == decides or nb == decides:
+            _put(out, root_slot, sl, decides)
+            continue
+        if na == passes:
+            if nb == passes:
+                _put(out, root_slot, sl, passes)
+            else:
+                _restrict_into(out, b, nb, vs, root_slot, sl)
+            continue
+        if nb == passes:
+            _restrict_into(out, a, na, vs, root_slot, sl)
+            continue
+        f, bk = _split_points(vs, a.plane[na], a.eps)
+        if bk is None:
+            stack.append((a.front[na], nb, vs, sl))
+        elif f is None:
+            stack.append((a.back[na], nb, vs, sl))
+        else:
+            k = _emit(out, a.plane[na])
+            _put(out, root_slot, sl, k)
+            stack.append((a.back[na], nb, bk, (k, 1)))
+            stack.append((a.front[na], nb, f, (k, 0)))
+    out.root = root_slot[0]
+    if out.root >= 0:
+        assert out.root == 0
+    return out
+
+
 # ----------------------------------------------------------------------------- scene polygons
 
 
@@ -602,11 +693,9 @@ def shadow_fragments(scene: Scene, method: str = "area_driven", *, source_face: 
         frags[key] = cur
         pen, umb = shadow_volumes(poly, piece, eps)
         for v in pen:
-            if state["pen"].insert(v):
-                state["pen_log"].append((pid, v))
+            state["pen"].insert(v)
         for v in umb:
-            if state["umb"].insert(v):
-                state["umb_log"].append((pid, v))
+            state["umb"].insert(v)
 
     def shoot(piece, node, state):
         if node is None:
@@ -626,29 +715,15 @@ def shadow_fragments(scene: Scene, method: str = "area_driven", *, source_face: 
         # the node's plane cuts the source: fork (area-driven only; Chin-Feiner pre-split)
         counters["forks"] += 1
         sp, sn = split_polygon(piece, node.plane, eps)
-        st1 = dict(pen=state["pen"].copy(), umb=state["umb"].copy(), pen_log=[], umb_log=[])
-        st2 = dict(pen=state["pen"].copy(), umb=state["umb"].copy(), pen_log=[], umb_log=[])
+        st1 = dict(pen=state["pen"].copy(), umb=state["umb"].copy())
+        st2 = dict(pen=state["pen"].copy(), umb=state["umb"].copy())
         shoot(sp, node, st1)
         shoot(sn, node, st2)
-        # merge: penumbra = union (re-insert the second branch's volumes into the first's
-        # tree); umbra = intersection: the old tree plus, per polygon, the intersection
-        # of its umbrae from the two pieces (its umbra w.r.t. the whole piece; points
-        # hidden only by several polygons together are left in the penumbra, and sampled)
-        for _, v in st2["pen_log"]:
-            st1["pen"].insert(v)
-        umb = state["umb"]
-        inter = []
-        second = {}
-        for pid, b in st2["umb_log"]:
-            second.setdefault(pid, []).append(b)
-        for pid, a in st1["umb_log"]:
-            for b in second.get(pid, ()):
-                v = np.concatenate([a, b])
-                if umb.insert(v):
-                    inter.append((pid, v))
-        state["pen"] = st1["pen"]
-        state["pen_log"] += st1["pen_log"] + st2["pen_log"]
-        state["umb_log"] += inter
+        # merge the branches' trees (§5.5): a point is in the penumbra (or umbra) of the
+        # whole piece if it is in the penumbra of either half, and in its umbra if it is in
+        # the umbrae of both halves (penumbra trees hold the umbrae too)
+        state["pen"] = merge_shadow_trees(st1["pen"], st2["pen"], "union")
+        state["umb"] = merge_shadow_trees(st1["umb"], st2["umb"], "intersection")
 
     if method == "chin_feiner":
         pieces = [src]
@@ -666,7 +741,7 @@ def shadow_fragments(scene: Scene, method: str = "area_driven", *, source_face: 
         pieces = [src]
     nodes_max = 0
     for piece in pieces:
-        state = dict(pen=ShadowBSP(lo, hi, eps), umb=ShadowBSP(lo, hi, eps), pen_log=[], umb_log=[])
+        state = dict(pen=ShadowBSP(lo, hi, eps), umb=ShadowBSP(lo, hi, eps))
         shoot(piece, root, state)
         nodes_max = max(nodes_max, state["pen"].n_nodes + state["umb"].n_nodes)
     cls = [LIT if c is None else c for v in frags.values() for _, c in v]
@@ -727,6 +802,13 @@ class AdaptiveOptions:
     area_weighted: bool = True
     """Compare deviation x element area with tolerance x largest radiosity x
     receiving area (equidistributes the L1 error); False: the deviation alone."""
+    boundary_split: float | None = 0.25
+    """Edges that the dense shots' shadow boundaries cross are split at the crossing
+    (a facet of a penumbra or umbra volume) instead of at their midpoint, if it
+    leaves at least this share of the edge on either side (the crossing nearest
+    the midpoint): element edges come to lie along the shadow lines, where the
+    radiosity's gradient jumps, so linear interpolation need not resolve the
+    jump with small elements (discontinuity meshing).  ``None``: midpoints only."""
     max_rounds: int = 40
     """Refinement rounds per shot."""
     max_elements: int = 2_000_000
@@ -891,6 +973,7 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
         # ---------------------------------------------------------- refinement rounds
         t1 = time.perf_counter()
         tested = np.zeros(fo.n_nodes, bool)
+        split_at = _boundary_splitter(vols, opts.boundary_split, eps) if dense else None
         for _round in range(opts.max_rounds):
             scale = float(np.max(((received + d_rad) @ lum)[mesh.vertex_receiver], initial=0.0))
             if scale <= 0 or mesh.n_elements >= opts.max_elements:
@@ -905,7 +988,7 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
                 break
             need = np.isin(fo.cur_node, raw_marked)
             n_old = fo.n_nodes
-            fo.refine_marked(need)
+            fo.refine_marked(need, split_at)
             par = fo.node_parent
             new = np.arange(n_old, fo.n_nodes)
             u_raw = np.concatenate([u_raw, np.zeros((new.size, 2, 3))])
@@ -958,6 +1041,27 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
                  bsp_nodes=int(bsp.n_nodes), bsp_references=int(bsp.n_references),
                  occluder_triangles=int(bsp.v0.shape[0]), min_element_area=float(min_area))
     return Solution(mesh=mesh, radiosity=mesh.vertex_emission + received, settings=settings, stats=stats)
+
+
+def _boundary_splitter(vols: VolumeSet, t_lo, eps):
+    """``split_at(pa, pb)`` for :meth:`radiosity_usd.meshing.Forest.refine_marked`:
+    the parameters of the edges' crossings with the facets of the shot's penumbra
+    and umbra volumes (``edge_boundary_splits``), or None if there is nothing to cross."""
+    if t_lo is None or not (0.0 < t_lo <= 0.5) or vols.n_penumbra + vols.n_umbra == 0:
+        if t_lo is not None and not (0.0 < t_lo <= 0.5):
+            raise SolverError(f"boundary_split must be in (0, 0.5], got {t_lo!r}")
+        return None
+    planes = np.ascontiguousarray(np.concatenate([vols.pen_planes, vols.umb_planes]))
+    start = np.concatenate([vols.pen_start, vols.umb_start + vols.pen_planes.shape[0]]).astype(np.int64)
+    count = np.concatenate([vols.pen_count, vols.umb_count]).astype(np.int64)
+
+    def split_at(pa, pb):
+        t = np.full(pa.shape[0], 0.5)
+        edge_boundary_splits(np.ascontiguousarray(pa, dtype=np.float64), np.ascontiguousarray(pb, dtype=np.float64),
+                             planes, start, count, float(t_lo), eps, t)
+        return t
+
+    return split_at
 
 
 def element_patch_form_factors(cen, nrm, recv_nrm, area, shot):

@@ -19,8 +19,8 @@ from radiosity_usd.kernels.shadow import LIT, PENUMBRA, UMBRA
 from radiosity_usd.meshing import LUMINANCE
 from radiosity_usd.scene import scene_from_polygons
 from radiosity_usd.solver import Settings, solve
-from radiosity_usd.subdivide import (ShadowBSP, VolumeSet, classify, shadow_fragments,
-                                     shadow_volumes)
+from radiosity_usd.subdivide import (AdaptiveOptions, ShadowBSP, VolumeSet, classify, merge_shadow_trees,
+                                     shadow_fragments, shadow_volumes, solve_adaptive)
 
 # ------------------------------------------------------------------ helpers
 
@@ -153,6 +153,96 @@ def test_shadow_volumes_classify_like_brute_force_rays(seed):
     np.testing.assert_array_equal(tu.contains(x), cls == UMBRA)
 
 
+@pytest.mark.parametrize("seed", range(2))
+def test_boundary_splits_land_on_the_volume_facet_nearest_the_midpoint(seed):
+    # the kernel that puts the adaptive solver's new points on shadow boundaries, against
+    # sampling each edge: where some volume's membership changes along the edge, the split
+    # must be the change nearest the midpoint (within one sample step); else the midpoint
+    from radiosity_usd.kernels.shadow import edge_boundary_splits
+
+    rng = np.random.default_rng(seed)
+    src = np.array(_square(0, 0, 0, 0.3, True), float)
+    pen, umb = [], []
+    for _ in range(3):
+        c = rng.uniform(-0.3, 0.3, 3) + (0, 0, 1.0)
+        ang = np.sort(rng.uniform(0, 2 * np.pi, 4))
+        r = rng.uniform(0.15, 0.4)
+        o = np.stack([c[0] + r * np.cos(ang), c[1] + r * np.sin(ang), np.full(4, c[2])], axis=1)
+        a, b = shadow_volumes(o, src, 1e-12)
+        pen += a
+        umb += b
+    vols = pen + umb
+    planes = np.ascontiguousarray(np.concatenate(vols))
+    count = np.array([v.shape[0] for v in vols], np.int64)
+    start = np.concatenate([[0], np.cumsum(count)[:-1]]).astype(np.int64)
+    n = 400
+    pa = np.column_stack([rng.uniform(-1.5, 1.5, (n, 2)), rng.uniform(1.3, 2.5, n)])
+    pb = pa + rng.normal(0, 0.4, (n, 3))
+    t_lo = 0.25
+    got = np.full(n, 0.5)
+    edge_boundary_splits(pa, pb, planes, start, count, t_lo, 1e-12, got)
+    ts = np.linspace(t_lo, 1 - t_lo, 2001)
+    step = ts[1] - ts[0]
+    X = pa[:, None] + ts[None, :, None] * (pb - pa)[:, None]  # (n, S, 3)
+    nearest = np.full(n, np.inf)
+    for v in vols:
+        inside = np.all(np.einsum("nsk,pk->nsp", X, v[:, :3]) - v[:, 3] < 0, axis=2)  # (n, S)
+        change = inside[:, 1:] != inside[:, :-1]
+        tc = np.where(change, 0.5 * (ts[1:] + ts[:-1])[None], np.inf)
+        d = np.abs(tc - 0.5).min(axis=1)
+        nearest = np.minimum(nearest, d)
+    crossed = np.isfinite(nearest)
+    assert crossed.sum() > 40 and (~crossed).sum() > 40
+    np.testing.assert_allclose(np.abs(got[crossed] - 0.5), nearest[crossed], atol=step)
+    assert np.all(got[~crossed] == 0.5)
+
+
+def _random_shadow_trees(seed, half, n=4, lo=-3.0, hi=3.0):
+    """Penumbra and umbra trees of n random occluders w.r.t. one half (0, 1) of a tilted source."""
+    rng = np.random.default_rng(seed)
+    src = np.array(_square(0, 0, 0, 0.3, True), float)
+    src[:, 2] += src[:, 0] * rng.normal(0, 0.2)
+    m01, m32 = 0.5 * (src[0] + src[1]), 0.5 * (src[3] + src[2])
+    src = np.array([src[0], m01, m32, src[3]]) if half == 0 else np.array([m01, src[1], src[2], m32])
+    tp, tu = ShadowBSP(np.full(3, lo), np.full(3, hi), 1e-12), ShadowBSP(np.full(3, lo), np.full(3, hi), 1e-12)
+    for _ in range(n):
+        c = rng.uniform(-0.4, 0.4, 3) + (0, 0, 1.0)
+        ang = np.sort(rng.uniform(0, 2 * np.pi, 4))
+        r = rng.uniform(0.15, 0.4)
+        o = np.stack([c[0] + r * np.cos(ang), c[1] + r * np.sin(ang), np.full(4, c[2])], axis=1)
+        a, b = shadow_volumes(o, src, 1e-12)
+        for v in a:
+            tp.insert(v)
+        for v in b:
+            tu.insert(v)
+    return tp, tu
+
+
+def test_merged_shadow_trees_are_the_union_and_intersection():
+    # Thibault-Naylor merging (area-driven traversal, §5.5) against the two trees' own answers;
+    # the trees of the same occluders w.r.t. the two halves of a source, as after a fork
+    a_pen, a_umb = _random_shadow_trees(1, 0)
+    b_pen, b_umb = _random_shadow_trees(1, 1)
+    x = np.random.default_rng(0).uniform(-2.5, 2.5, (100_000, 3))
+    x[:, 2] = np.random.default_rng(1).uniform(1.0, 2.9, x.shape[0])
+    both = []
+    for a, b in ((a_pen, b_pen), (a_umb, b_umb), (a_pen, b_umb)):
+        ia, ib = a.contains(x), b.contains(x)
+        u = merge_shadow_trees(a, b, "union")
+        i = merge_shadow_trees(a, b, "intersection")
+        np.testing.assert_array_equal(u.contains(x), ia | ib)
+        np.testing.assert_array_equal(i.contains(x), ia & ib)
+        assert (ia != ib).any()
+        both.append(int((ia & ib).sum()))
+    assert min(both[:2]) > 100, both
+    # merging with an empty tree gives the same set
+    empty = ShadowBSP(a_pen.box_lo, a_pen.box_hi, 1e-12)
+    np.testing.assert_array_equal(merge_shadow_trees(empty, a_pen, "union").contains(x), a_pen.contains(x))
+    assert not merge_shadow_trees(empty, a_pen, "intersection").contains(x).any()
+    with pytest.raises(ValueError):
+        merge_shadow_trees(a_pen, b_pen, "difference")
+
+
 # ------------------------------------------------------------------ the adaptive solver
 
 
@@ -160,9 +250,39 @@ def test_adaptive_mesh_reaches_the_error_with_few_vertices(adaptive_sharp):
     scene, sol = adaptive_sharp
     err, nv = _l1(sol, scene, _exact_one)
     # issue 5: 0.1 % L1 between vertices; the uniform bisection mesh that reaches it
-    # has 33,025 receiver vertices (test_uniform_mesh_needs_ten_times_more_vertices)
-    assert err < 1e-3
-    assert nv * 10 <= 33025
+    # has 16,641 receiver vertices (test_uniform_mesh_needs_ten_times_more_vertices);
+    # the default tolerance (3e-7) goes further, to about 0.055 %
+    assert err < 0.7e-3
+    assert nv * 5 <= 16641
+
+
+def _shadow_lines(b=0.25, e=0.2, zb=1.35, zr=1.5):
+    """Half sizes of the outer penumbra and umbra squares on the receiver."""
+    return (b * zr + e * (zr - zb)) / zb, (b * zr - e * (zr - zb)) / zb
+
+
+def test_boundary_splits_put_vertices_on_the_shadow_lines(adaptive_sharp):
+    # with boundary splits (the default), refinement puts vertices exactly on the sides of
+    # the penumbra's outer square and the umbra's square, where the gradient jumps; the
+    # midpoints of the bisection (dyadic fractions of the 3 m receiver) never land there
+    scene, sol = adaptive_sharp
+
+    def on_lines(s):
+        v = np.unique(s.mesh.element_vertices[_receiver(s, scene)])
+        p = s.mesh.ref_points[s.mesh.vertex_point[v]]
+        n = 0
+        for a in _shadow_lines():
+            for k in (0, 1):
+                n += np.count_nonzero((np.abs(np.abs(p[:, k]) - a) < 1e-9) & (np.abs(p[:, 1 - k]) <= a))
+        return n
+
+    assert on_lines(sol) > 100
+    mid = solve_adaptive(scene, Settings(max_edge=0.5), options=AdaptiveOptions(boundary_split=None))
+    assert on_lines(mid) == 0
+    # and the same error costs more vertices with midpoints only
+    err, nv = _l1(sol, scene, _exact_one)
+    err_m, nv_m = _l1(mid, scene, _exact_one)
+    assert err < err_m and nv < nv_m
 
 
 def test_lit_vertices_are_exact_and_the_umbra_is_dark(adaptive_sharp):
@@ -238,6 +358,13 @@ def test_adaptive_mesh_is_conforming_and_on_the_surface(adaptive_sharp):
         nrm /= np.linalg.norm(nrm)
         pts = P[tri[m.element_face == f]].reshape(-1, 3)
         assert np.all(np.abs((pts - q[0]) @ nrm) < 1e-12)
+    # boundary splits leave up to 3/4 of an edge on one side, so the bisection's bound (half
+    # the input's smallest angle, here 22.5 degrees) no longer holds; measured: 20.2 degrees
+    T = P[tri]
+    cosines = [np.einsum("ij,ij->i", T[:, (k + 1) % 3] - T[:, k], T[:, (k + 2) % 3] - T[:, k])
+               / np.linalg.norm(T[:, (k + 1) % 3] - T[:, k], axis=1) / np.linalg.norm(T[:, (k + 2) % 3] - T[:, k], axis=1)
+               for k in range(3)]
+    assert np.degrees(np.arccos(np.clip(np.max(cosines), -1, 1))) > 15.0
 
 
 def _parallel_rect_ff(a, b, c):
@@ -329,17 +456,18 @@ def test_chin_feiner_and_area_driven_fragment_along_true_shadows():
     assert res["chin_feiner"]["output_polygons"] >= res["area_driven"]["output_polygons"]
 
 
-@pytest.mark.slow
-def test_uniform_mesh_needs_five_times_more_vertices(adaptive_sharp):
-    scene, sol = adaptive_sharp
+def test_uniform_mesh_needs_ten_times_more_vertices():
+    scene = _sharp_scene()
+    # issue 5's target: the adaptive mesh reaches 0.1 % L1 with 10x fewer vertices than the
+    # uniform one.  The bisection levels around 0.1 %, both solvers with exact penumbrae (the
+    # default): 8,321 receiver vertices miss it, 16,641 reach it.  Adaptive at tolerance 7e-7,
+    # with boundary splits (the default): about 1,300 vertices
+    sol = solve_adaptive(scene, Settings(max_edge=0.5), options=AdaptiveOptions(tolerance=7e-7))
     err_a, nv_a = _l1(sol, scene, _exact_one)
-    # the bisection levels around 0.1 %, both solvers with exact penumbrae (the default): 8,321
-    # receiver vertices miss it, 16,641 reach it.  Issue 5 asks for 10x; it held (10.9x) only while
-    # the uniform solver counted each subsource in a penumbra whole or not at all (docs/adaptive.md)
     e1, n1 = _l1(solve(scene, Settings(max_edge=0.05)), scene, _exact_one)
     e2, n2 = _l1(solve(scene, Settings(max_edge=0.0354)), scene, _exact_one)
     assert e1 > 1e-3 and e2 < 1e-3
-    assert err_a < 1e-3 and n2 >= 5 * nv_a
+    assert err_a < 1e-3 and n2 >= 10 * nv_a, (err_a, nv_a, n2)
 
 
 def test_adaptive_vertices_are_exact_in_the_penumbra(adaptive_sharp):

@@ -291,3 +291,40 @@ def patch_form_factors(pts, nrm, sub_pts, sub_nrm, out):
             f += point_polygon_form_factor(sub_pts[s], 3, pts[i, 0], pts[i, 1], pts[i, 2],
                                            nrm[i, 0], nrm[i, 1], nrm[i, 2], work)
         out[i] = f
+
+
+@pjit
+def edge_boundary_splits(pa, pb, planes, start, count, t_lo, eps, out):
+    """Where to split the edges ``pa[e] - pb[e]`` so that the new point lies on a
+    shadow boundary: ``out[e]`` is the parameter t (point ``pa + t (pb - pa)``)
+    of the edge's crossing with a facet of some volume (a point of a volume's
+    plane that the volume's other planes keep, within ``eps``) nearest to the
+    midpoint, among crossings with ``t_lo <= t <= 1 - t_lo``; 0.5 (the
+    midpoint) where there is none.  The edge must cross the plane strictly (its
+    ends more than ``eps`` on either side)."""
+    E = pa.shape[0]
+    for e in prange(E):
+        best = 0.5
+        gap = math.inf
+        ax, ay, az = pa[e, 0], pa[e, 1], pa[e, 2]
+        dx, dy, dz = pb[e, 0] - ax, pb[e, 1] - ay, pb[e, 2] - az
+        for v in range(start.shape[0]):
+            s, c = start[v], count[v]
+            for j in range(s, s + c):
+                da = planes[j, 0] * ax + planes[j, 1] * ay + planes[j, 2] * az - planes[j, 3]
+                db = da + planes[j, 0] * dx + planes[j, 1] * dy + planes[j, 2] * dz
+                if not ((da < -eps and db > eps) or (da > eps and db < -eps)):
+                    continue
+                t = da / (da - db)
+                if t < t_lo or t > 1.0 - t_lo or abs(t - 0.5) >= gap:
+                    continue
+                x, y, z = ax + t * dx, ay + t * dy, az + t * dz
+                on = True
+                for k in range(s, s + c):
+                    if k != j and planes[k, 0] * x + planes[k, 1] * y + planes[k, 2] * z - planes[k, 3] > eps:
+                        on = False
+                        break
+                if on:
+                    best = t
+                    gap = abs(t - 0.5)
+        out[e] = best
