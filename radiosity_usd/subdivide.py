@@ -133,21 +133,27 @@ def split_polygon(poly, plane, eps):
     return f, b
 
 
-def _plane3(a, b, c):
-    n = np.cross(b - a, c - a)
-    ln = np.linalg.norm(n)
-    if ln <= 0:
-        return None
-    n = n / ln
-    return np.array([n[0], n[1], n[2], float(n @ a)])
-
-
 def _dedupe(planes, tol=1e-9):
-    out = []
-    for p in planes:
-        if not any(np.all(np.abs(p - q) <= tol * (1.0 + abs(q[3]))) for q in out):
-            out.append(p)
-    return out
+    """The planes (n, 4) without repeats (within ``tol``, relative for the offset), first kept."""
+    planes = np.asarray(planes, float).reshape(-1, 4)
+    keep = []
+    for i in range(planes.shape[0]):
+        if keep:
+            q = planes[keep]
+            if np.any(np.all(np.abs(planes[i] - q) <= (tol * (1.0 + np.abs(q[:, 3])))[:, None], axis=1)):
+                continue
+        keep.append(i)
+    return planes[keep]
+
+
+def _planes3(a, b, c):
+    """Planes through the point triples (a, b, c) (rows), unit normal (b - a) x (c - a);
+    degenerate triples are left out (order kept)."""
+    n = np.cross(b - a, c - a)
+    ln = np.sqrt(np.einsum("ij,ij->i", n, n))
+    ok = ln > 0
+    n = n[ok] / ln[ok, None]
+    return np.column_stack([n, np.einsum("ij,ij->i", n, a[ok])])
 
 
 def shadow_volumes(occluder, source, eps):
@@ -175,41 +181,27 @@ def shadow_volumes(occluder, source, eps):
     if ds.max() <= eps:
         po = -po  # the source on the positive side: the inside is behind the occluder
     cen = occ.mean(axis=0)
-    pen, umb = [po], [po]
     m, k = occ.shape[0], src.shape[0]
-    for i in range(m):
-        a, b = occ[i], occ[(i + 1) % m]
-        for s in src:
-            pl = _plane3(a, b, s)
-            if pl is None:
-                continue
-            dc = cen @ pl[:3] - pl[3]
-            if abs(dc) <= eps:
-                continue
-            if dc > 0:
-                pl = -pl
-            d = src @ pl[:3] - pl[3]
-            if d.min() >= -eps:
-                pen.append(pl)
-            if d.max() <= eps:
-                umb.append(pl)
-    for j in range(k):
-        a, b = src[j], src[(j + 1) % k]
-        for p in occ:
-            pl = _plane3(a, b, p)
-            if pl is None:
-                continue
-            do = occ @ pl[:3] - pl[3]
-            if do.max() > eps and do.min() < -eps:
-                continue
-            if do.max() > eps:
-                pl = -pl
-            elif do.min() >= -eps:
-                continue  # occluder in the plane (degenerate)
-            d = src @ pl[:3] - pl[3]
-            if d.min() >= -eps:
-                pen.append(pl)
-    return [np.array(_dedupe(pen))], [np.array(_dedupe(umb))]
+    # light-source vertex planes: an occluder edge and a source vertex, turned so that
+    # the occluder's centre is inside; a separating plane (all of the source on its
+    # outer side) bounds the penumbra, one with the source inside bounds the umbra
+    pl = _planes3(np.repeat(occ, k, axis=0), np.repeat(np.roll(occ, -1, axis=0), k, axis=0), np.tile(src, (m, 1)))
+    dc = pl[:, :3] @ cen - pl[:, 3]
+    pl = pl[np.abs(dc) > eps]
+    pl = np.where((dc[np.abs(dc) > eps] > 0)[:, None], -pl, pl)
+    d = pl[:, :3] @ src.T - pl[:, 3:]
+    pen_v = pl[d.min(axis=1) >= -eps]
+    umb_v = pl[d.max(axis=1) <= eps]
+    # light-source edge planes: a source edge and an occluder vertex, with the whole
+    # occluder on the inner side; those with the source outside bound the penumbra
+    pl = _planes3(np.repeat(src, m, axis=0), np.repeat(np.roll(src, -1, axis=0), m, axis=0), np.tile(occ, (k, 1)))
+    do = pl[:, :3] @ occ.T - pl[:, 3:]
+    hi, lo = do.max(axis=1) > eps, do.min(axis=1) < -eps
+    use = ~(hi & lo) & (hi | lo)  # not straddling, not lying in the plane
+    pl = np.where(hi[:, None], -pl, pl)[use]
+    d = pl[:, :3] @ src.T - pl[:, 3:]
+    pen_e = pl[d.min(axis=1) >= -eps]
+    return [_dedupe(np.concatenate([po[None], pen_v, pen_e]))], [_dedupe(np.concatenate([po[None], umb_v]))]
 
 
 def volume_vertices(planes, box_lo, box_hi, eps):
@@ -928,6 +920,7 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
     lum = LUMINANCE.copy()
     received = np.zeros((mesh.n_vertices, 3))
     shots: list[_Shot] = []
+    face_vols: dict[int, VolumeSet] = {}
     stats = dict(shots=0, rays=0, subsources=0, residual=0.0, converged=True, visibility="sampled",
                  subdivision="adaptive", refinement_rounds=0, replayed_vertices=0)
     unshot = u_raw[mesh.element_raw, mesh.element_side]
@@ -961,8 +954,10 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
                               lum, max_power, settings.max_subsource_edge, subs)
         sel = subs[:k].copy()
         face = int(mesh.patch_face[p])
-        src = convex_hull_polygon(face_polygon(scene, face))
-        vols = source_volumes(polys, poly_face, src, face, eps)
+        vols = face_vols.get(face)
+        if vols is None:  # a face's volumes depend on the face alone: once per face
+            vols = face_vols[face] = source_volumes(polys, poly_face, convex_hull_polygon(face_polygon(scene, face)),
+                                                    face, eps)
         dense = float(patch_power[p]) >= opts.dense_power * emitted
         shot = _Shot(np.ascontiguousarray(mesh.node_points[sel]), np.ascontiguousarray(mesh.node_normal[sel]),
                      np.ascontiguousarray(node_u[sel]), vols, samples if dense else coarse,
@@ -974,9 +969,17 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
         t1 = time.perf_counter()
         tested = np.zeros(fo.n_nodes, bool)
         split_at = _boundary_splitter(vols, opts.boundary_split, eps) if dense else None
+        # the shot brings at most rho u_max anywhere (form factors sum to at most 1), so an
+        # element's deviation and its hidden shadow are at most that: if twice that times
+        # the largest element area is within the tolerance, no round can split anything
+        bound = float(lum @ (mesh.vertex_reflectance.max(axis=0, initial=0.0) * shot.sub_u.max(axis=0, initial=0.0)))
+        a_max = float(mesh.element_area.max(initial=0.0))
         for _round in range(opts.max_rounds):
             scale = float(np.max(((received + d_rad) @ lum)[mesh.vertex_receiver], initial=0.0))
             if scale <= 0 or mesh.n_elements >= opts.max_elements:
+                break
+            if (opts.area_weighted and settings.form_factor_threshold is None
+                    and 2.0 * bound * a_max <= opts.tolerance * scale * _receiving_area(mesh, scene)):
                 break
             mark = _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples, eps_len, eps, bsp,
                          settings.form_factor_threshold)
@@ -1082,6 +1085,14 @@ def element_patch_form_factors(cen, nrm, recv_nrm, area, shot):
     return f * area / src_area
 
 
+def _receiving_area(mesh, scene):
+    """Area of the elements that receive and reflect (surfaces, not black)."""
+    ev = mesh.element_vertices
+    recv_el = mesh.vertex_receiver[ev[:, 0]] & (scene.face_kind[mesh.element_face] == FACE_KIND_SURFACE)
+    recv_el &= (mesh.vertex_reflectance[ev[:, 0]] @ LUMINANCE) > 0.0
+    return float(mesh.element_area[recv_el].sum())
+
+
 def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples, eps_len, eps, bsp,
           ff_threshold=None):
     """Elements to split in this round: (raw ids to split, raw ids that passed).
@@ -1096,9 +1107,7 @@ def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples,
     if ci.size == 0:
         return None
     dl = d_rad @ LUMINANCE
-    recv_el = mesh.vertex_receiver[ev[:, 0]] & (scene.face_kind[mesh.element_face] == FACE_KIND_SURFACE)
-    recv_el &= (mesh.vertex_reflectance[ev[:, 0]] @ LUMINANCE) > 0.0
-    receiving_area = float(mesh.element_area[recv_el].sum())
+    receiving_area = _receiving_area(mesh, scene)
     P = mesh.ref_points[mesh.vertex_point[ev[ci]]]  # (C, 3, 3)
     L = np.stack([np.linalg.norm(P[:, 1] - P[:, 0], axis=1), np.linalg.norm(P[:, 2] - P[:, 1], axis=1),
                   np.linalg.norm(P[:, 0] - P[:, 2], axis=1)], axis=1)
@@ -1130,8 +1139,13 @@ def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples,
         f_patch = element_patch_form_factors(cen, nrm, mesh.vertex_normal[ev[ci, 0]], mesh.element_area[ci], shot)
         split |= f_patch > ff_threshold
     # a penumbra hidden between the vertices (none of them in it) is found by
-    # clipping the element with the penumbra volumes
+    # clipping the element with the penumbra volumes; it can change the element's
+    # values by at most what the shot brings there (twice its vertices' largest, a
+    # margin for the variation inside), so weak shots' hidden shadows are left alone
+    reach = 2.0 * dl[ev[ci]].max(axis=1) * mesh.element_area[ci]
     hide = ~split & ~any_pen & ~(vcls == UMBRA).all(axis=1)
+    if opts.area_weighted:
+        hide &= reach > opts.tolerance * scale * receiving_area
     if hide.any() and shot.vols.n_penumbra:
         hi = np.nonzero(hide)[0]
         meets = np.zeros(hi.size, np.bool_)
