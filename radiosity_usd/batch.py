@@ -41,6 +41,7 @@ from collections import deque
 from dataclasses import dataclass, field
 
 from .errors import OutputError, RadiosityError, SchemaError
+from .interrupts import held
 
 #: tries per job when the worker process running it dies (killed, out of memory)
 MAX_ATTEMPTS = 3
@@ -574,8 +575,12 @@ def _run_local(jobs, workers, force, on_event, verbose, threads):
                     except BrokenProcessPool:
                         pending.appendleft((job, attempt))
                         broken = True
-                done, _ = wait(list(inflight), timeout=0.2, return_when=FIRST_COMPLETED)
-                drain()
+                # Ctrl-C must not raise inside the wait: a KeyboardInterrupt raised while a
+                # threading.Condition re-acquires its lock leaves it unlocked and turns into
+                # "RuntimeError: release unlocked lock"; held() raises it after the block
+                with held():
+                    done, _ = wait(list(inflight), timeout=0.2, return_when=FIRST_COMPLETED)
+                    drain()
                 on_event(("tick",))
                 for fut in done:
                     job, attempt = inflight.pop(fut)
