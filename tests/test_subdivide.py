@@ -563,3 +563,47 @@ def test_form_factor_threshold_refines_until_every_element_is_below_it():
     assert m.element_area[rec][far].max() == pytest.approx(plain_areas.max(), rel=1e-12)
     with pytest.raises(Exception, match="form_factor_threshold"):
         solve(scene, Settings(form_factor_threshold=1.5, **base))
+
+
+def test_boundary_splits_stay_conforming_on_the_chair():
+    # the chair's tilted and non-axis-aligned faces, three shots (the light's boundary splits
+    # first): no point inside another element's edge of its face, areas kept, every point on
+    # its face's plane, and the smallest angle no worse than half the input's
+    from pathlib import Path
+
+    from radiosity_usd.io.usd_reader import read_stage
+
+    scene = read_stage(Path(__file__).resolve().parents[1] / "samples" / "chair_under_light.usda")
+    sol = solve(scene, Settings(subdivision="adaptive", max_shots=3))
+    m = sol.mesh
+    P = m.ref_points
+    tri = m.vertex_point[m.element_vertices]
+    assert sol.stats["refinement_rounds"] > 0
+    for f in np.unique(m.element_face):
+        t = tri[m.element_face == f]
+        e = np.unique(np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1), axis=0)
+        A, D = P[e[:, 0]], P[e[:, 1]] - P[e[:, 0]]
+        X = P[np.unique(t)]
+        s = (X @ D.T - np.einsum("ek,ek->e", A, D)[None]) / np.einsum("ek,ek->e", D, D)[None]
+        near = np.linalg.norm(A[None] + s[..., None] * D[None] - X[:, None], axis=2) < 1e-10
+        assert not np.any((s > 1e-9) & (s < 1 - 1e-9) & near), f
+        q = scene.points[scene.face_vertices[scene.face_offsets[f]:scene.face_offsets[f + 1]]]
+        nrm = np.cross(q[1] - q[0], q[2] - q[0])
+        nrm /= np.linalg.norm(nrm)
+        assert np.all(np.abs((P[t].reshape(-1, 3) - q[0]) @ nrm) < 1e-12)
+    side0 = m.element_side == 0
+    fa = np.bincount(m.element_face[side0], weights=m.element_area[side0], minlength=scene.n_faces)
+    t = scene.triangles
+    a_in = 0.5 * np.linalg.norm(np.cross(scene.points[t[:, 1]] - scene.points[t[:, 0]],
+                                         scene.points[t[:, 2]] - scene.points[t[:, 0]]), axis=1)
+    ref = np.bincount(scene.triangle_face, weights=a_in, minlength=scene.n_faces)
+    meshed = fa > 0
+    np.testing.assert_allclose(fa[meshed], ref[meshed], rtol=1e-9)
+
+    def smallest_angle(T):
+        c = [np.einsum("ij,ij->i", T[:, (k + 1) % 3] - T[:, k], T[:, (k + 2) % 3] - T[:, k])
+             / np.linalg.norm(T[:, (k + 1) % 3] - T[:, k], axis=1) / np.linalg.norm(T[:, (k + 2) % 3] - T[:, k], axis=1)
+             for k in range(3)]
+        return np.degrees(np.arccos(np.clip(np.max(c), -1, 1)))
+
+    assert smallest_angle(P[tri]) >= 0.5 * smallest_angle(scene.points[t])
