@@ -208,10 +208,15 @@ def test_ctrl_c_at_any_moment_of_start_up_stops_the_bake(tmp_path):
         target = tmp_path / f"cut{k}.usda"
         proc = subprocess.Popen(_bake_cmd(target), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
         time.sleep(frac * full)
+        sent = time.time()
         proc.send_signal(signal.SIGINT)
         _, err = proc.communicate(timeout=120)
         text = err.decode(errors="replace")
-        assert proc.returncode in (130, -signal.SIGINT), (round(frac * full, 2), proc.returncode, text)
+        # a bake faster than the timed one may have written its output before the signal
+        # came (seen once at 0.7 of the timed run): exit 0 is right then, and only then
+        done_before = target.exists() and target.stat().st_mtime <= sent
+        assert proc.returncode in (130, -signal.SIGINT) or (proc.returncode == 0 and done_before), (
+            round(frac * full, 2), proc.returncode, text)
         assert "TypeError" not in text and "Error loading lib" not in text, text
         if target.exists():  # the signal came after the write: the file must be whole
             assert validate_output(str(target)) == []
