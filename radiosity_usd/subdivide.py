@@ -187,8 +187,7 @@ def shadow_volumes(occluder, source, eps):
     # outer side) bounds the penumbra, one with the source inside bounds the umbra
     pl = _planes3(np.repeat(occ, k, axis=0), np.repeat(np.roll(occ, -1, axis=0), k, axis=0), np.tile(src, (m, 1)))
     dc = pl[:, :3] @ cen - pl[:, 3]
-    pl = pl[np.abs(dc) > eps]
-    pl = np.where((dc[np.abs(dc) > eps] > 0)[:, None], -pl, pl)
+    pl = np.where((dc > 0)[:, None], -pl, pl)[np.abs(dc) > eps]
     d = pl[:, :3] @ src.T - pl[:, 3:]
     pen_v = pl[d.min(axis=1) >= -eps]
     umb_v = pl[d.max(axis=1) <= eps]
@@ -373,10 +372,6 @@ class ShadowBSP:
         return out
 
 
-def _box_corners(lo, hi):
-    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])], float)
-
-
 def _emit(out, plane):
     out.plane.append(plane)
     out.front.append(LEAF_OUT)
@@ -433,7 +428,8 @@ def merge_shadow_trees(a: ShadowBSP, b: ShadowBSP, op: str) -> ShadowBSP:
     out = ShadowBSP(a.box_lo, a.box_hi, a.eps)
     out.volumes = a.volumes + b.volumes
     root_slot = [LEAF_OUT]
-    stack = [(a.root, b.root, _box_corners(a.box_lo, a.box_hi), (None, 0))]
+    box = volume_vertices(np.zeros((0, 4)), a.box_lo, a.box_hi, a.eps)  # the scene box's corners
+    stack = [(a.root, b.root, box, (None, 0))]
     while stack:
         na, nb, vs, sl = stack.pop()
         if na == decides or nb == decides:
@@ -707,8 +703,10 @@ def shadow_fragments(scene: Scene, method: str = "area_driven", *, source_face: 
         # the node's plane cuts the source: fork (area-driven only; Chin-Feiner pre-split)
         counters["forks"] += 1
         sp, sn = split_polygon(piece, node.plane, eps)
-        st1 = dict(pen=state["pen"].copy(), umb=state["umb"].copy())
+        # the second branch works on copies; the first on the trees themselves, which the
+        # merge below replaces
         st2 = dict(pen=state["pen"].copy(), umb=state["umb"].copy())
+        st1 = dict(pen=state["pen"], umb=state["umb"])
         shoot(sp, node, st1)
         shoot(sn, node, st2)
         # merge the branches' trees (§5.5): a point is in the penumbra (or umbra) of the
@@ -903,6 +901,8 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
         raise SolverError(f"adaptive subdivision needs a positive minimum element area, got {min_area!r}")
     if opts.samples < 1:
         raise SolverError(f"adaptive subdivision needs at least one sample per subsource, got {opts.samples!r}")
+    if opts.boundary_split is not None and not (0.0 < opts.boundary_split <= 0.5):
+        raise SolverError(f"boundary_split must be in (0, 0.5], got {opts.boundary_split!r}")
     samples = lattice_samples(int(opts.samples))
     coarse = lattice_samples(max(1, int(opts.coarse_samples)))
     h_face = face_max_edges(scene, settings.max_edge, max_subsource_power=settings.max_subsource_power,
@@ -978,11 +978,12 @@ def solve_adaptive(scene: Scene, settings, *, options: AdaptiveOptions | None = 
             scale = float(np.max(((received + d_rad) @ lum)[mesh.vertex_receiver], initial=0.0))
             if scale <= 0 or mesh.n_elements >= opts.max_elements:
                 break
+            receiving_area = _receiving_area(mesh, scene)
             if (opts.area_weighted and settings.form_factor_threshold is None
-                    and 2.0 * bound * a_max <= opts.tolerance * scale * _receiving_area(mesh, scene)):
+                    and 2.0 * bound * a_max <= opts.tolerance * scale * receiving_area):
                 break
-            mark = _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples, eps_len, eps, bsp,
-                         settings.form_factor_threshold)
+            mark = _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, receiving_area, opts, samples,
+                         eps_len, eps, bsp, settings.form_factor_threshold)
             if mark is None:
                 break
             raw_marked, raw_ok = mark
@@ -1050,9 +1051,7 @@ def _boundary_splitter(vols: VolumeSet, t_lo, eps):
     """``split_at(pa, pb)`` for :meth:`radiosity_usd.meshing.Forest.refine_marked`:
     the parameters of the edges' crossings with the facets of the shot's penumbra
     and umbra volumes (``edge_boundary_splits``), or None if there is nothing to cross."""
-    if t_lo is None or not (0.0 < t_lo <= 0.5) or vols.n_penumbra + vols.n_umbra == 0:
-        if t_lo is not None and not (0.0 < t_lo <= 0.5):
-            raise SolverError(f"boundary_split must be in (0, 0.5], got {t_lo!r}")
+    if t_lo is None or vols.n_penumbra + vols.n_umbra == 0:
         return None
     planes = np.ascontiguousarray(np.concatenate([vols.pen_planes, vols.umb_planes]))
     start = np.concatenate([vols.pen_start, vols.umb_start + vols.pen_planes.shape[0]]).astype(np.int64)
@@ -1093,9 +1092,10 @@ def _receiving_area(mesh, scene):
     return float(mesh.element_area[recv_el].sum())
 
 
-def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples, eps_len, eps, bsp,
-          ff_threshold=None):
+def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, receiving_area, opts, samples, eps_len, eps,
+          bsp, ff_threshold=None):
     """Elements to split in this round: (raw ids to split, raw ids that passed).
+    ``receiving_area``: :func:`_receiving_area` of the mesh.
     With ``ff_threshold`` (thesis §6.4) also those whose form factor from the
     shooting patch exceeds it (:func:`element_patch_form_factors`)."""
     ev = mesh.element_vertices
@@ -1107,7 +1107,6 @@ def _mark(mesh, scene, shot, d_rad, tested, face_min_area, scale, opts, samples,
     if ci.size == 0:
         return None
     dl = d_rad @ LUMINANCE
-    receiving_area = _receiving_area(mesh, scene)
     P = mesh.ref_points[mesh.vertex_point[ev[ci]]]  # (C, 3, 3)
     L = np.stack([np.linalg.norm(P[:, 1] - P[:, 0], axis=1), np.linalg.norm(P[:, 2] - P[:, 1], axis=1),
                   np.linalg.norm(P[:, 0] - P[:, 2], axis=1)], axis=1)

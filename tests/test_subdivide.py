@@ -16,6 +16,7 @@ import pytest
 from exact_penumbra import exact_radiosity, interpolate_on_triangles
 from naive import naive_occluded
 from radiosity_usd.kernels.shadow import LIT, PENUMBRA, UMBRA
+from radiosity_usd.errors import SolverError
 from radiosity_usd.meshing import LUMINANCE
 from radiosity_usd.scene import scene_from_polygons
 from radiosity_usd.solver import Settings, solve
@@ -277,6 +278,9 @@ def test_boundary_splits_put_vertices_on_the_shadow_lines(adaptive_sharp):
         return n
 
     assert on_lines(sol) > 100
+    for bad in (0.0, 0.6, -0.1):
+        with pytest.raises(SolverError, match="boundary_split"):
+            solve_adaptive(scene, Settings(max_edge=0.5), options=AdaptiveOptions(boundary_split=bad))
     mid = solve_adaptive(scene, Settings(max_edge=0.5), options=AdaptiveOptions(boundary_split=None))
     assert on_lines(mid) == 0
     # and the same error costs more vertices with midpoints only
