@@ -61,7 +61,7 @@ def _child(scene_path: str, out_path: str, overrides: dict) -> int:
     import numba
     import numpy as np
 
-    from radiosity_usd import api, budget, solver
+    from radiosity_usd import api, budget, solver, twolevel
     from radiosity_usd.io import usd_reader, usd_writer
 
     settings = solver.Settings(**overrides)
@@ -87,6 +87,10 @@ def _child(scene_path: str, out_path: str, overrides: dict) -> int:
     timed(usd_reader, "read_stage", "read", after_read)
     timed(solver, "build_receiver_mesh", "subdivision",
           lambda m: {"vertices": int(m.n_vertices), "elements": int(m.n_elements)})
+    # a two-level bake meshes both levels at once (coarse, fine, parents)
+    timed(twolevel, "build_nested_meshes", "subdivision",
+          lambda r: {"vertices": int(r[1].n_vertices), "elements": int(r[1].n_elements),
+                     "coarse_vertices": int(r[0].n_vertices)})
     timed(solver, "build_occluders", "bsp",
           lambda b: {"occluder_triangles": int(b.v0.shape[0]), "bsp_nodes": int(b.n_nodes),
                      "bsp_references": int(b.n_references), "bsp_depth": int(b.depth)})
@@ -149,7 +153,9 @@ def _child(scene_path: str, out_path: str, overrides: dict) -> int:
          time_read_s=s.get("time_read_s"), time_mesh_s=s.get("time_mesh_s"), time_bsp_s=s.get("time_bsp_s"),
          time_shoot_s=s.get("time_shoot_s"), time_write_s=s.get("time_write_s"), time_total_s=s.get("time_total_s"),
          output_bytes=os.path.getsize(out_path), kernel_s=shot_log["kernel_s"],
-         penumbra_vertex_shots=s.get("penumbra_vertex_shots"))
+         penumbra_vertex_shots=s.get("penumbra_vertex_shots"), two_level=bool(s.get("two_level", False)),
+         coarse_vertices=s.get("coarse_vertices"), direct_shots=s.get("direct_shots"),
+         time_direct_s=s.get("time_direct_s"), time_coarse_s=s.get("time_coarse_s"))
     return 0
 
 
@@ -223,12 +229,12 @@ def summarize(events: list[dict], *, killed: bool, wall: float, max_seconds: flo
         elif e["event"] == "start":
             started = e["stage"]
             row["reached_stage"] = started
-            row[f"{started}_started_t"] = e["t"]
+            row.setdefault(f"{started}_started_t", e["t"])  # a two-level bake shoots twice
         elif e["event"] == "end":
-            stages[e["stage"]] = round(e["seconds"], 3)
+            stages[e["stage"]] = round(stages.get(e["stage"], 0.0) + e["seconds"], 3)
             rss[e["stage"]] = e["maxrss"]
             for k in ("input_polygons", "estimate", "vertices", "elements", "occluder_triangles", "bsp_nodes",
-                      "bsp_references", "bsp_depth"):
+                      "bsp_references", "bsp_depth", "coarse_vertices"):
                 if k in e:
                     row[k] = e[k]
         elif e["event"] == "shot":
@@ -242,6 +248,9 @@ def summarize(events: list[dict], *, killed: bool, wall: float, max_seconds: flo
         elif e["event"] == "done":
             for k in ("shots", "rays", "residual", "converged", "vertices", "elements", "output_bytes", "kernel_s"):
                 row[k] = e[k]
+            for k in ("two_level", "coarse_vertices", "direct_shots", "time_direct_s", "time_coarse_s"):
+                if e.get(k) is not None:
+                    row[k] = e[k]
             row["time_total_s"] = round(e["time_total_s"], 3)
     if "write_prepare" in stages or "write" in stages:
         stages["write"] = round(stages.pop("write_prepare", 0.0) + stages.get("write", 0.0), 3)

@@ -20,7 +20,7 @@ from __future__ import annotations
 import logging
 import math
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -204,6 +204,14 @@ def mean_subsources(scene, settings, model: "TimeModel | None" = None) -> float:
     subsource edge ``L`` (a bisection node with longest edge ``L`` has area about ``L^2 / 4``),
     at least ``power / max_subsource_power`` on emitters, averaged with the shot weights
     ``area * rho`` of :func:`estimate_shots` (emitters once each)."""
+    n_emit, k_emit, n_refl, k_refl = shot_subsources(scene, settings, model)
+    total = n_emit + n_refl
+    return (k_emit + n_refl * k_refl) / total if total else 0.0
+
+
+def shot_subsources(scene, settings, model: "TimeModel | None" = None):
+    """``(emitting shots, their subsources together, reflecting shots, subsources of one)``
+    (:func:`mean_subsources`)."""
     from .meshing import face_areas
 
     area = face_areas(scene)
@@ -220,12 +228,9 @@ def mean_subsources(scene, settings, model: "TimeModel | None" = None) -> float:
     shots = estimate_shots(scene, settings, model)
     n_emit = max(int(np.sum(sides[emitting])), 0)
     n_refl = max(shots["shots"] - n_emit, 0)
-    total = n_emit + n_refl
-    if total == 0:
-        return 0.0
     k_emit = float(np.sum((k * sides)[emitting]))
     k_refl = float(np.sum(w * k) / w.sum()) if w.sum() > 0 else 0.0
-    return (k_emit + n_refl * k_refl) / total
+    return n_emit, k_emit, n_refl, k_refl
 
 
 def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
@@ -242,8 +247,13 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
         shoot  = shots * shot              (bounded by settings.max_shots)
         write  = write_vertex_s * vertices
 
-    Returns every term (seconds) and ``seconds``, their sum.
+    A two-level bake (radiosity_usd/twolevel.py) shoots its lights at the output
+    vertices and the other shots at the coarse mesh's (its own elements, vertices
+    and subsources), and meshes both.  Returns every term (seconds) and
+    ``seconds``, their sum.
     """
+    from .solver import coarse_subsource_edge, two_level
+
     h = face_max_edges(scene, settings.max_edge, max_subsource_power=settings.max_subsource_power,
                        min_area=settings.area_threshold)
     elements = float(estimate_elements(scene, h))
@@ -256,6 +266,24 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
     ray = model.ray_s * (max(T, 1.0) / 1000.0) ** model.ray_exponent
     rays_per_shot = model.rays_per_pair * vertices * k
     per_shot = rays_per_shot * ray + model.shot_element_s * elements
+    shoot_s = n_shots * per_shot
+    mesh_elements = elements
+    extra = {}
+    if two_level(settings):
+        coarse = replace(settings, max_edge=settings.indirect_max_edge,
+                         max_subsource_edge=coarse_subsource_edge(settings))
+        hc = face_max_edges(scene, coarse.max_edge, max_subsource_power=settings.max_subsource_power,
+                            min_area=settings.area_threshold)
+        elements_c = float(estimate_elements(scene, np.maximum(hc, h)))
+        vertices_c = VERTICES_PER_ESTIMATED_ELEMENT * elements_c
+        n_emit, k_emit, _, _ = shot_subsources(scene, settings, model)
+        _, _, _, k_refl = shot_subsources(scene, coarse, model)
+        n_emit = min(n_emit, n_shots)
+        direct_s = model.rays_per_pair * vertices * k_emit * ray + n_emit * model.shot_element_s * elements
+        coarse_shot = model.rays_per_pair * vertices_c * k_refl * ray + model.shot_element_s * elements_c
+        shoot_s = direct_s + (n_shots - n_emit) * coarse_shot
+        mesh_elements = elements + elements_c
+        extra = {"coarse_vertices": int(vertices_c), "direct_s": direct_s, "coarse_seconds_per_shot": coarse_shot}
     out = {
         "vertices": int(vertices),
         "elements": int(elements),
@@ -267,11 +295,14 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
         "rays_per_shot": rays_per_shot,
         "seconds_per_shot": per_shot,
         "read_s": model.read_s + model.read_polygon_s * scene.n_faces,
-        "mesh_s": model.mesh_element_s * elements,
+        "mesh_s": model.mesh_element_s * mesh_elements,
         "bsp_s": model.bsp_s * T * math.log2(max(T, 2.0)),
-        "shoot_s": n_shots * per_shot,
+        "shoot_s": shoot_s,
         "write_s": model.write_vertex_s * vertices,
+        **extra,
     }
+    if extra:  # the typical shot is a coarse one
+        out["seconds_per_shot"] = extra["coarse_seconds_per_shot"]
     out["seconds"] = out["read_s"] + out["mesh_s"] + out["bsp_s"] + out["shoot_s"] + out["write_s"]
     return out
 

@@ -61,6 +61,9 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--max-shots", type=int, help="upper bound on shots (default 100000)")
     b.add_argument("--max-subsource-power", type=_positive, help="largest share of emitted power per subsource (default 0.05)")
     b.add_argument("--max-subsource-edge", type=_positive, help="longest subsource edge in metres (default 4 x max edge)")
+    b.add_argument("--indirect-max-edge", type=_positive,
+                   help="receive bounced light on a mesh of this max edge in metres when it is at least 2 x max edge "
+                        "(default: scene diagonal / 32; radiosity_usd/twolevel.py)")
     b.add_argument("--penumbra", choices=("exact", "sampled", "off"),
                    help="receivers in a light's penumbra: the exact visible part of each subsource (default), "
                         "sampled and cut to --penumbra-tolerance, or off (one ray per subsource)")
@@ -99,6 +102,7 @@ def _cmd_bake(args) -> int:
     overrides = {
         key: getattr(args, key)
         for key in ("method", "max_edge", "tolerance", "max_shots", "max_subsource_power", "max_subsource_edge",
+                    "indirect_max_edge",
                     "near_distance", "crease_angle", "area_threshold", "form_factor_threshold", "visibility",
                     "hemicube_resolution",
                     "subdivision", "penumbra", "penumbra_tolerance")

@@ -366,7 +366,11 @@ class Forest:
 
 def _refine_forest(points, local, tris, tri_face, h_face) -> Forest:
     """Conforming longest-edge bisection until every edge is at most its face's ``h_face``."""
-    fo = Forest(points, local, tris, tri_face)
+    return refine_to(Forest(points, local, tris, tri_face), h_face)
+
+
+def refine_to(fo: Forest, h_face) -> Forest:
+    """Refine ``fo`` in place until every leaf edge is at most its face's ``h_face``."""
     for _round in range(64):
         if fo.cur.shape[0] == 0:
             break
@@ -424,6 +428,11 @@ def build_receiver_mesh(
     """Mesh every face of the scene (receivers and emitters) for the solver."""
     if max_edge is None:
         max_edge = default_max_edge(scene)
+    h_face = _checked_face_edges(scene, max_edge, max_subsource_power, min_area)
+    return assemble_mesh(scene, meshed_forest(scene, h_face), crease_angle_deg)
+
+
+def _checked_face_edges(scene, max_edge, max_subsource_power, min_area):
     if not (max_edge > 0 and math.isfinite(max_edge)):
         raise ValueError(f"max_edge must be a positive length in metres, got {max_edge}")
     h_face = face_max_edges(scene, max_edge, max_subsource_power=max_subsource_power, min_area=min_area)
@@ -433,10 +442,30 @@ def build_receiver_mesh(
             f"meshing to a maximum edge of {max_edge:.4g} m would make about {est:,} elements "
             f"(limit {MAX_ELEMENTS:,}); raise --max-edge"
         )
-    # occluder-only faces (RadiosityAPI) block rays but are neither meshed nor shot
-    meshed = scene.face_kind[scene.triangle_face] != FACE_KIND_OCCLUDER
-    fo = _refine_forest(scene.points, scene.local_points, scene.triangles[meshed], scene.triangle_face[meshed], h_face)
-    return assemble_mesh(scene, fo, crease_angle_deg)
+    return h_face
+
+
+def build_nested_meshes(
+    scene: Scene,
+    coarse_edge: float,
+    max_edge: float,
+    *,
+    crease_angle_deg: float = 20.0,
+    max_subsource_power: float = 0.05,
+    min_area: float | None = None,
+):
+    """Two meshes of the scene from one bisection forest: ``coarse`` (edges at most
+    ``coarse_edge``), then ``fine``, the same forest refined on to ``max_edge``.
+    Every fine element lies inside one coarse element of its face and side (its
+    forest ancestor).  Returns ``(coarse, fine, node_parent)``, the forest's parent
+    of every node (raw ids, as in ``element_raw``; -1 at the roots)."""
+    h_fine = _checked_face_edges(scene, max_edge, max_subsource_power, min_area)
+    h_coarse = np.maximum(_checked_face_edges(scene, coarse_edge, max_subsource_power, min_area), h_fine)
+    fo = meshed_forest(scene, h_coarse)
+    coarse = assemble_mesh(scene, fo, crease_angle_deg)
+    refine_to(fo, h_fine)
+    fine = assemble_mesh(scene, fo, crease_angle_deg)
+    return coarse, fine, fo.node_parent
 
 
 def meshed_forest(scene: Scene, h_face: np.ndarray) -> Forest:

@@ -31,7 +31,8 @@ from .accel import BSPTree, build_bsp
 from .errors import SolverError
 from .kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
 from .kernels.shoot import (PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae,
-                            count_front, flag_neighbours, gather_to_elements, node_unshot, refine_penumbrae,
+                            count_front, flag_neighbours, gather_to_elements, node_ray_origins, node_unshot,
+                            refine_penumbrae,
                             select_subsources, shoot, shoot_hemicubes)
 from .meshing import LUMINANCE, ReceiverMesh, build_receiver_mesh
 from .scene import FACE_KIND_LIGHT, Scene
@@ -70,7 +71,14 @@ class Settings:
     max_subsource_power: float = 0.05
     """Largest share of the total emitted power one subsource may carry (thesis §3.4 iii)."""
     max_subsource_edge: float | None = None
-    """Longest subsource edge (m); default: 4 x max_edge."""
+    """Longest subsource edge (m); default: 4 x max_edge.  The shots of a two-level
+    bake's coarse mesh scale it by indirect_max_edge / max_edge."""
+    indirect_max_edge: float | None = None
+    """Two-level bake (radiosity_usd/twolevel.py, uniform hybrid only): light that has
+    bounced at least once is received on a mesh of this max edge (m) and interpolated
+    to the output vertices, when it is at least TWO_LEVEL_RATIO x max_edge; smaller
+    values receive everything on the output mesh.  Default: scene diagonal / 32
+    (the default max_edge), so a default bake is one-level."""
     near_distance: float = 1.0
     """Normalised distance (distance / sqrt(area)) below which a subsource is split
     further for that receiver (thesis §3.4 ii uses 0.3 for the hemicube)."""
@@ -134,9 +142,11 @@ class Settings:
             s.max_edge = diag / 32.0
         if s.max_subsource_edge is None:
             s.max_subsource_edge = 4.0 * s.max_edge
+        if s.indirect_max_edge is None:
+            s.indirect_max_edge = diag / 32.0
         if s.ray_epsilon is None:
             s.ray_epsilon = 1e-8 * diag
-        for name in ("max_edge", "max_subsource_edge", "ray_epsilon"):
+        for name in ("max_edge", "max_subsource_edge", "indirect_max_edge", "ray_epsilon"):
             v = getattr(s, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise SolverError(f"setting {name} must be a positive length in metres, got {v!r}")
@@ -291,6 +301,22 @@ def visibility_cost(n_tests: int, n_subsources: int, n_triangles: int, resolutio
     return rays, hybrid
 
 
+#: a two-level bake needs a coarse mesh at least this many times coarser (in edge length)
+TWO_LEVEL_RATIO = 2.0
+
+
+def two_level(settings: Settings) -> bool:
+    """Whether ``solve`` bakes these resolved settings in two levels."""
+    return (settings.method == "hybrid" and settings.subdivision == "uniform"
+            and settings.indirect_max_edge >= TWO_LEVEL_RATIO * settings.max_edge)
+
+
+def coarse_subsource_edge(settings: Settings) -> float:
+    """The subsource edge of a two-level bake's coarse shots: as many coarse elements
+    long as the output's subsources are output elements (default: 4 x indirect_max_edge)."""
+    return settings.max_subsource_edge * settings.indirect_max_edge / settings.max_edge
+
+
 def solve(scene: Scene, settings: Settings | None = None, *, progress=None, observer=None) -> Solution:
     """Mesh the scene and shoot until the unshot power is below the tolerance.
 
@@ -307,6 +333,11 @@ def solve(scene: Scene, settings: Settings | None = None, *, progress=None, obse
         from .subdivide import solve_adaptive
 
         return solve_adaptive(scene, settings, progress=progress, observer=observer)
+    if two_level(settings):
+        from .twolevel import solve_two_level
+
+        return solve_two_level(scene, settings, settings.indirect_max_edge, coarse_subsource_edge(settings),
+                               progress=progress, observer=observer)
     t0 = time.perf_counter()
     mesh = build_receiver_mesh(
         scene,
@@ -321,8 +352,13 @@ def solve(scene: Scene, settings: Settings | None = None, *, progress=None, obse
     t_bsp = time.perf_counter()
     radiosity, stats = shoot_progressive(mesh, bsp, settings, progress=progress, observer=observer,
                                          occluder_face=occluder_faces(scene))
-    t_end = time.perf_counter()
-    stats.update(
+    stats.update(stage_stats(mesh, bsp, t0, t_mesh, t_bsp, time.perf_counter()))
+    return Solution(mesh=mesh, radiosity=radiosity, settings=settings, stats=stats)
+
+
+def stage_stats(mesh: ReceiverMesh, bsp: BSPTree, t0: float, t_mesh: float, t_bsp: float, t_end: float) -> dict:
+    """The statistics of a uniform bake's stages: times (meshing, BSP, shooting), sizes."""
+    return dict(
         time_mesh_s=t_mesh - t0,
         time_bsp_s=t_bsp - t_mesh,
         time_shoot_s=t_end - t_bsp,
@@ -332,16 +368,36 @@ def solve(scene: Scene, settings: Settings | None = None, *, progress=None, obse
         bsp_references=int(bsp.n_references),
         occluder_triangles=int(bsp.v0.shape[0]),
     )
-    return Solution(mesh=mesh, radiosity=radiosity, settings=settings, stats=stats)
 
 
 def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, progress=None,
-                      occluder_face=None, observer=None):
+                      occluder_face=None, observer=None, unshot=None, emitted=None, schedule=None,
+                      gathered=None, first_shot=0, ray_origin="power"):
     """The shooting loop on a ready mesh and BSP tree; returns (radiosity, stats).
 
     ``occluder_face (T,) int32``: scene face of each BSP triangle, needed by the
     hemicube modes (:func:`occluder_faces`).
+
+    For the two-level solve (radiosity_usd/twolevel.py):
+
+    * ``unshot (E, 3)``: the elements' unshot radiosity to start from (default
+      their emission), updated in place;
+    * ``emitted``: the power (luminance W) the residual is a share of (default
+      the start's unshot power);
+    * ``schedule``: shoot these patches once each, in this order, then stop
+      (default: the patch with the most unshot power, until the tolerance); each
+      sends what it had unshot when the call began, and what they receive is
+      added to ``unshot`` at the end;
+    * ``gathered (V, 3)``: adds what every vertex received before its reflectance
+      (``d_rad = rho * gathered``); the penumbra treatment must be off with it;
+    * ``first_shot``: the number of the shots before this call, for ``progress``.
+
+    ``ray_origin``: where a subsource's visibility ray starts, ``"power"`` (default)
+    the centroid of its unshot power (:func:`node_ray_origins`), ``"centroid"`` its
+    area centroid (the code before; for comparisons).
     """
+    if ray_origin not in ("power", "centroid"):
+        raise SolverError(f"ray_origin must be 'power' or 'centroid', got {ray_origin!r}")
     E = mesh.n_elements
     V = mesh.n_vertices
     mode = settings.visibility
@@ -366,7 +422,13 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
         acc = np.zeros((V, 3))
         pretest_counts = np.zeros((V, 3), np.int64)
         decided = np.zeros((V, 2), np.int64)
-    unshot = mesh.element_emission.copy()
+    if unshot is None:
+        unshot = mesh.element_emission.copy()
+    elif unshot.shape != (E, 3):
+        raise SolverError(f"unshot must have shape ({E}, 3), got {unshot.shape}")
+    if gathered is not None and settings.penumbra != "off":
+        raise SolverError("gathering before reflectance needs penumbra='off'")
+    ones = np.ones((V, 3)) if gathered is not None else None
     received = np.zeros((V, 3))
     d_rad = np.zeros((V, 3))
     rays = np.zeros(V, np.int64)
@@ -375,6 +437,10 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     clips = np.zeros(V, np.int64)
     clip_fallbacks = np.zeros(V, np.int64)
     node_u = np.zeros((mesh.node_area.shape[0], 3))
+    node_org = mesh.node_centroid.copy()  # ray origins (and near-field centres) of the nodes
+    leaf = mesh.node_child_count == 0
+    elem_cen = np.empty((E, 3))
+    elem_cen[mesh.node_leaf_start[leaf]] = mesh.node_centroid[leaf]
     subs = np.empty(max(1, mesh.node_area.shape[0]), np.int32)
     lum = LUMINANCE.copy()
     patch_start = mesh.patch_leaf_start.astype(np.int64)
@@ -382,11 +448,15 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     lights = (np.add.reduceat(mesh.element_emission.max(axis=1), patch_start) > 0
               if patch_start.size else np.zeros(0, bool))
     elem_power = mesh.element_area * (unshot @ lum)
-    emitted = float(elem_power.sum())
+    emitted = float(elem_power.sum()) if emitted is None else float(emitted)
+    todo = None if schedule is None else [int(p) for p in schedule][::-1]
+    # a schedule's shots send what their patches had unshot when it began: what they
+    # receive from each other waits until its end
+    pending = None if schedule is None else np.zeros_like(unshot)
     stats = dict(shots=0, rays=0, subsources=0, emitted_power_w=emitted, residual=0.0, converged=True,
                  visibility=mode)
-    if E == 0 or emitted <= 0.0:
-        stats["residual"] = 0.0
+    if E == 0 or emitted <= 0.0 or not np.any(elem_power > 0):
+        stats["residual"] = float(elem_power.sum()) / emitted if emitted > 0 else 0.0
         return mesh.vertex_emission.copy(), stats
     max_power = settings.max_subsource_power * emitted
     near2 = settings.near_distance**2
@@ -413,9 +483,19 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
         if shots >= settings.max_shots:
             stats["converged"] = False
             break
-        p = int(np.argmax(patch_power))
+        if todo is None:
+            p = int(np.argmax(patch_power))
+        elif not todo:
+            break
+        else:
+            p = todo.pop()
+            if not np.any(unshot[mesh.patch_leaf_start[p]:mesh.patch_leaf_stop[p]] > 0):
+                continue
         ns, ne = int(mesh.patch_node_start[p]), int(mesh.patch_node_stop[p])
         node_unshot(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, unshot, mesh.node_area, node_u)
+        if ray_origin == "power":
+            node_ray_origins(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, unshot, elem_cen,
+                             lum, mesh.node_centroid, node_org)
         k = select_subsources(
             mesh.patch_roots[p], mesh.node_area, mesh.node_edge, node_u,
             mesh.node_child_start, mesh.node_child_count, mesh.node_children,
@@ -423,7 +503,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
         )
         use_hc = mode == "hemicube+rays"
         if mode == "auto":
-            n_tests = count_front(vpos, mesh.vertex_receiver, mesh.node_normal, mesh.node_centroid,
+            n_tests = count_front(vpos, mesh.vertex_receiver, mesh.node_normal, node_org,
                                   subs, k, settings.ray_epsilon)
             tested = int(hc_count.sum())
             amb = hc_count[0] / tested if tested else VisibilityCost.ambiguous
@@ -442,7 +522,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             for s0 in range(0, k, batch):
                 s1 = min(k, s0 + batch)
                 sel = subs[s0:s1]
-                cen = np.ascontiguousarray(mesh.node_centroid[sel])
+                cen = np.ascontiguousarray(node_org[sel])
                 nrm = np.ascontiguousarray(mesh.node_normal[sel])
                 m = s1 - s0
                 # near plane below eps / sqrt(3): every hit a ray counts is rendered
@@ -452,7 +532,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
                     hc_frames[h] = hemicube_frame(*nrm[h])
                 shoot_hemicubes(
                     vpos, mesh.vertex_normal, mesh.vertex_receiver,
-                    mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
+                    mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
                     mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
                     subs, s0, s1, near2, settings.ray_epsilon,
                     *packed,
@@ -461,18 +541,23 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
                     decided,
                 )
             np.multiply(mesh.vertex_reflectance, acc, out=d_rad)
+            if gathered is not None:
+                gathered += acc
             np.logical_and(decided[:, 0] > 0, decided[:, 1] > 0, out=mixed, casting="unsafe")
             hc_count = pretest_counts.sum(axis=0)
             hc_shots += 1
         else:
             shoot(
-                vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
-                mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
+                vpos, mesh.vertex_normal, mesh.vertex_reflectance if ones is None else ones, mesh.vertex_receiver,
+                mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
                 mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
                 subs, k, near2, settings.ray_epsilon,
                 *packed,
                 d_rad, rays, mixed,
             )
+            if ones is not None:
+                gathered += d_rad
+                d_rad *= mesh.vertex_reflectance
         l0, l1 = int(mesh.patch_leaf_start[p]), int(mesh.patch_leaf_stop[p])
         dt = time.perf_counter() - t0  # the visibility mode's part of the shot (what auto compares)
         t_pen0 = time.perf_counter()
@@ -484,7 +569,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             if settings.penumbra == "exact":
                 clip_penumbrae(
                     vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
-                    mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
+                    mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
                     mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
                     subs, k, near2, settings.ray_epsilon, float(settings.penumbra_tolerance),
                     *packed, lum, received,
@@ -493,7 +578,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             else:
                 refine_penumbrae(
                     vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
-                    mesh.node_points, mesh.node_normal, mesh.node_centroid, mesh.node_area,
+                    mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
                     mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
                     subs, k, near2, settings.ray_epsilon, float(settings.penumbra_tolerance), PENUMBRA_MAX_DEPTH,
                     PENUMBRA_BISECT, PENUMBRA_REACH,
@@ -510,16 +595,18 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             expected[i] += c_hc if use_hc else c_rays
             scale[i] = measured[i] / expected[i] if expected[i] > 0 else 1.0
         unshot[l0:l1] = 0.0
-        gather_to_elements(mesh.element_vertices, d_rad, unshot)
+        gather_to_elements(mesh.element_vertices, d_rad, unshot if pending is None else pending)
         received += d_rad
-        elem_power = mesh.element_area * (unshot @ lum)
+        elem_power = mesh.element_area * ((unshot if pending is None else unshot + pending) @ lum)
         shots += 1
         total_rays += int(rays.sum())
         total_subs += k
         if progress is not None:
-            progress(shots, float(elem_power.sum()) / emitted)
+            progress(first_shot + shots, float(elem_power.sum()) / emitted)
         if observer is not None:
-            observer(shots, float(elem_power.sum()) / emitted, mesh, mesh.vertex_emission + received)
+            observer(first_shot + shots, float(elem_power.sum()) / emitted, mesh, mesh.vertex_emission + received)
+    if pending is not None:
+        unshot += pending
     if not np.all(np.isfinite(received)) or np.any(received < 0):
         raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
     stats.update(shots=shots, rays=total_rays, subsources=total_subs, residual=residual,

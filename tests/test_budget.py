@@ -139,3 +139,18 @@ def test_bake_hands_the_estimate_to_announce_and_records_it(tmp_path, monkeypatc
     result = api.bake(str(root / "samples" / "parallel_squares.usda"), str(tmp_path / "out2.usda"),
                       overrides={"max_shots": 3, "method": "wallace"}, announce=lines.append)
     assert lines == [] and "time_estimate_s" not in result.stats
+
+
+def test_two_level_estimate_shoots_the_lights_fine_and_the_rest_coarse(thesis):
+    two_s = Settings(max_edge=0.1).resolved(thesis)  # the default indirect edge, diagonal / 32 = 0.24 m
+    one_s = Settings(max_edge=0.1, indirect_max_edge=0.1).resolved(thesis)
+    two = budget.estimate_bake_time(thesis, two_s)
+    one = budget.estimate_bake_time(thesis, one_s)
+    coarse = budget.estimate_bake_time(thesis, Settings(max_edge=two_s.indirect_max_edge).resolved(thesis))
+    assert "coarse_vertices" in two and "coarse_vertices" not in one
+    assert two["vertices"] == one["vertices"] and two["shots"] == one["shots"]
+    assert two["coarse_vertices"] == coarse["vertices"]
+    assert two["mesh_s"] == pytest.approx(one["mesh_s"] + coarse["mesh_s"], rel=0.05)
+    # the shots after the lights cost what the coarse mesh's do, the lights what the fine mesh's do
+    assert coarse["shoot_s"] < two["shoot_s"] < one["shoot_s"] / 4
+    assert two["direct_s"] < two["shoot_s"]

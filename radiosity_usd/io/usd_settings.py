@@ -11,13 +11,13 @@ Two steps, kept apart so the CLI can record where every value came from:
 
 Keys (the snake_case of the schema's camelCase attribute names, see
 :data:`SETTINGS_ATTRIBUTES`): ``method``, ``tolerance``, ``max_shots``,
-``max_edge``, ``max_subsource_power``, ``max_subsource_edge``,
+``max_edge``, ``max_subsource_power``, ``max_subsource_edge``, ``indirect_max_edge``,
 ``near_distance``, ``penumbra``, ``penumbra_tolerance``, ``crease_angle``, ``ray_epsilon``, ``bsp_seed``,
 ``visibility``, ``subdivision``, ``hemicube_resolution``, ``hemicube_visible_radius``,
 ``area_threshold``, ``form_factor_threshold`` and ``flatten``.  Units are the
 solver's: lengths in metres, areas in square metres (whatever the stage's
 ``metersPerUnit``), angles in degrees.  ``None`` means "derive from the scene"
-(``max_edge``, ``max_subsource_edge``, ``ray_epsilon``) or "not used"
+(``max_edge``, ``max_subsource_edge``, ``indirect_max_edge``, ``ray_epsilon``) or "not used"
 (``area_threshold``, ``form_factor_threshold``).
 
 Which prim: the one at the path in the root layer's
@@ -50,7 +50,7 @@ SETTINGS_PRIM_KEY = "radiosity_usd:settingsPrim"
 #: keys that are output options (for the writer), not solver settings
 OUTPUT_KEYS = ("flatten",)
 
-_LENGTHS = ("max_edge", "max_subsource_edge", "ray_epsilon")
+_LENGTHS = ("max_edge", "max_subsource_edge", "indirect_max_edge", "ray_epsilon")
 
 
 def _snake(name: str) -> str:

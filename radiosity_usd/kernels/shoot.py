@@ -63,6 +63,41 @@ def node_unshot(node_start, node_stop, leaf_start, leaf_stop, elem_area, elem_un
 
 
 @njit
+def node_ray_origins(node_start, node_stop, leaf_start, leaf_stop, elem_area, elem_unshot, elem_centroid, lum,
+                     node_cen, out):
+    """Where the visibility rays of nodes [node_start, node_stop) start: the centroid
+    of their unshot power (element centroids weighted by area x luminance of the
+    unshot radiosity), or the node's centroid when it has none.
+
+    A subsource is seen whole or not at all, by one ray.  From the area centroid,
+    that ray is blocked as often as not when the subsource lies half under an
+    object standing on it, and then the lit half's light is lost, while the hidden
+    half, dark, brought nothing: a bias, low, that grows with the subsource.  From
+    the power centroid the ray leaves from the part that carries the light.  The
+    point is a convex combination of points of the node's triangle, so it lies on it."""
+    for n in range(node_start, node_stop):
+        w = 0.0
+        x = 0.0
+        y = 0.0
+        z = 0.0
+        for e in range(leaf_start[n], leaf_stop[n]):
+            we = elem_area[e] * (lum[0] * elem_unshot[e, 0] + lum[1] * elem_unshot[e, 1] + lum[2] * elem_unshot[e, 2])
+            if we > 0.0:
+                w += we
+                x += we * elem_centroid[e, 0]
+                y += we * elem_centroid[e, 1]
+                z += we * elem_centroid[e, 2]
+        if w > 0.0:
+            out[n, 0] = x / w
+            out[n, 1] = y / w
+            out[n, 2] = z / w
+        else:
+            out[n, 0] = node_cen[n, 0]
+            out[n, 1] = node_cen[n, 1]
+            out[n, 2] = node_cen[n, 2]
+
+
+@njit
 def select_subsources(roots, node_area, node_edge, node_unshot_, node_child_start, node_child_count, node_children,
                       lum, max_power, max_edge, out):
     """Cut the patch's trees into subsources: descend while a node emits more than

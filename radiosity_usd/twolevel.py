@@ -1,0 +1,170 @@
+"""Two-level shooting: direct light on the output mesh, bounced light on a coarser one.
+
+A bake to a fine mesh spends nearly all its time in the shots of reflecting
+patches: thousands of them to the tolerance, each received at every output
+vertex with subsources as small as the elements (docs/scale.md).  Those shots
+carry light that has already bounced once: soft, without the sharp shadows of
+the lights.  So (in the spirit of Cohen et al. 1986's substructuring, at the
+receiving side):
+
+1. the lights' shots (each emitting patch once, with the exact penumbrae) are
+   received at the output ("fine") vertices, as in a one-level bake;
+2. what the fine elements then have unshot (the light they reflect) is summed
+   into the elements of a coarse mesh of the same bisection forest (every fine
+   element lies inside one coarse element: power is kept exactly);
+3. the coarse mesh shoots to the tolerance, on its own subsources, and every
+   coarse vertex sums what it gathered before reflectance (irradiance / pi);
+4. every fine vertex interpolates that, linearly inside the coarse element that
+   holds it, and multiplies by its own reflectance (textures stay sharp).
+
+The answer differs from the one-level bake by the interpolation of the
+bounced light across a coarse element and by the coarser subsources of the
+bounced shots: docs/scale.md measures both against one-level bakes, and
+tests/test_twolevel.py checks the parts against analytic values.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import numpy as np
+
+from .errors import SolverError
+from .meshing import LUMINANCE, ReceiverMesh, build_nested_meshes
+from .scene import Scene
+from .surface_values import apply_textures
+
+
+def coarse_elements(fine: ReceiverMesh, coarse: ReceiverMesh, node_parent: np.ndarray) -> np.ndarray:
+    """(E_f,) int64: the coarse element (same face side) holding every fine element."""
+    n_nodes = int(node_parent.shape[0])
+    table = np.full((n_nodes, 2), -1, np.int64)
+    table[coarse.element_raw, coarse.element_side.astype(np.int64)] = np.arange(coarse.n_elements)
+    side = fine.element_side.astype(np.int64)
+    anc = fine.element_raw.astype(np.int64).copy()
+    out = table[anc, side]
+    for _depth in range(128):
+        todo = out < 0
+        if not todo.any():
+            return out
+        anc[todo] = node_parent[anc[todo]]
+        if np.any(anc[todo] < 0):
+            raise SolverError("a fine element has no coarse ancestor: the meshes are not nested")
+        out[todo] = table[anc[todo], side[todo]]
+    raise SolverError("the forest is deeper than 128 levels")  # pragma: no cover
+
+
+def interpolation(fine: ReceiverMesh, coarse: ReceiverMesh, cmap: np.ndarray):
+    """Linear interpolation from coarse vertices to fine ones: ``(idx, w)``, each
+    (V_f, 3), with ``value_f = sum_k w[:, k] * value_c[idx[:, k]]``.  A fine
+    vertex is interpolated in the coarse element of one of its fine elements
+    (barycentric coordinates of its point); on a coarse edge both elements give
+    the same value."""
+    V = fine.n_vertices
+    elem_of = np.empty(V, np.int64)
+    elem_of[fine.element_vertices.reshape(-1)] = np.repeat(np.arange(fine.n_elements), 3)
+    ce = cmap[elem_of]
+    idx = coarse.element_vertices[ce].astype(np.int64)
+    tri = coarse.ref_points[coarse.vertex_point[idx]]  # (V, 3, 3)
+    p = fine.ref_points[fine.vertex_point]
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    n = np.cross(b - a, c - a)
+    nn = np.einsum("ij,ij->i", n, n)
+    w = np.empty((V, 3))
+    w[:, 0] = np.einsum("ij,ij->i", np.cross(c - b, p - b), n) / nn
+    w[:, 1] = np.einsum("ij,ij->i", np.cross(a - c, p - c), n) / nn
+    w[:, 2] = 1.0 - w[:, 0] - w[:, 1]
+    np.clip(w, 0.0, 1.0, out=w)  # rounding outside the triangle
+    w /= w.sum(axis=1, keepdims=True)
+    return idx, w
+
+
+def interpolate(idx: np.ndarray, w: np.ndarray, values: np.ndarray) -> np.ndarray:
+    """(V_f, 3) the coarse (V_c, 3) ``values`` at the fine vertices."""
+    return np.einsum("vk,vkc->vc", w, values[idx])
+
+
+def transfer_unshot(fine: ReceiverMesh, coarse: ReceiverMesh, cmap: np.ndarray, unshot_fine: np.ndarray) -> np.ndarray:
+    """(E_c, 3) coarse unshot radiosity with the same power per coarse element as
+    the fine elements inside it."""
+    power = fine.element_area[:, None] * unshot_fine
+    out = np.empty((coarse.n_elements, 3))
+    for ch in range(3):
+        out[:, ch] = np.bincount(cmap, weights=power[:, ch], minlength=coarse.n_elements)
+    return out / coarse.element_area[:, None]
+
+
+def light_schedule(mesh: ReceiverMesh) -> np.ndarray:
+    """The emitting patches, brightest (unshot power) first."""
+    start = mesh.patch_leaf_start.astype(np.int64)
+    if start.size == 0:
+        return np.zeros(0, np.int64)
+    power = np.add.reduceat(mesh.element_area * (mesh.element_emission @ LUMINANCE), start)
+    lit = np.nonzero(power > 0)[0]
+    return lit[np.argsort(-power[lit], kind="stable")]
+
+
+def solve_two_level(scene: Scene, settings, coarse_edge: float, coarse_subsource_edge: float, *,
+                    progress=None, observer=None):
+    """The uniform hybrid bake with bounced light received on a mesh of max edge
+    ``coarse_edge`` (settings resolved, ``coarse_edge > settings.max_edge``)."""
+    from .solver import Solution, build_occluders, occluder_faces, shoot_progressive, stage_stats
+
+    t0 = time.perf_counter()
+    coarse, fine, parent = build_nested_meshes(
+        scene, coarse_edge, settings.max_edge, crease_angle_deg=settings.crease_angle,
+        max_subsource_power=settings.max_subsource_power, min_area=settings.area_threshold)
+    apply_textures(scene, coarse)
+    apply_textures(scene, fine)
+    cmap = coarse_elements(fine, coarse, parent)
+    idx, w = interpolation(fine, coarse, cmap)
+    t_mesh = time.perf_counter()
+    bsp = build_occluders(scene, settings.bsp_seed)
+    faces = occluder_faces(scene)
+    t_bsp = time.perf_counter()
+
+    unshot_f = fine.element_emission.copy()
+    emitted = float(np.sum(fine.element_area * (unshot_f @ LUMINANCE)))
+    direct, st1 = shoot_progressive(fine, bsp, settings, progress=progress, occluder_face=faces, observer=observer,
+                                    unshot=unshot_f, schedule=light_schedule(fine))
+    t_direct = time.perf_counter()
+    unshot_c = transfer_unshot(fine, coarse, cmap, unshot_f)
+    gathered = np.zeros((coarse.n_vertices, 3))
+    recv = fine.vertex_receiver[:, None]
+
+    def bounced():
+        return np.where(recv, fine.vertex_reflectance * interpolate(idx, w, gathered), 0.0)
+
+    def coarse_observer(shot, residual, _mesh, _radiosity):
+        observer(shot, residual, fine, direct + bounced())
+
+    coarse_settings = replace(settings, max_edge=coarse_edge, max_subsource_edge=coarse_subsource_edge,
+                              penumbra="off", max_shots=max(0, settings.max_shots - st1["shots"]))
+    _, st2 = shoot_progressive(coarse, bsp, coarse_settings, progress=progress, occluder_face=faces,
+                               observer=None if observer is None else coarse_observer, unshot=unshot_c, emitted=emitted if emitted > 0 else None,
+                               gathered=gathered, first_shot=st1["shots"])
+    radiosity = direct + bounced()
+    t_end = time.perf_counter()
+    if not np.all(np.isfinite(radiosity)) or np.any(radiosity < 0):
+        raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
+    stats = dict(st2)
+    for key in ("rays", "subsources", "time_receive_s", "time_penumbra_s", "penumbra_vertex_shots",
+                "penumbra_clips", "penumbra_clip_fallbacks"):
+        stats[key] = st1.get(key, 0) + st2.get(key, 0)
+    stats.update(
+        shots=st1["shots"] + st2["shots"],
+        emitted_power_w=emitted,
+        converged=bool(st2["converged"]) and st1["converged"],
+        two_level=True,
+        direct_shots=st1["shots"],
+        coarse_shots=st2["shots"],
+        coarse_max_edge=float(coarse_edge),
+        coarse_subsource_edge=float(coarse_subsource_edge),
+        coarse_vertices=coarse.n_vertices,
+        coarse_elements=coarse.n_elements,
+        time_direct_s=t_direct - t_bsp,
+        time_coarse_s=t_end - t_direct,
+        **stage_stats(fine, bsp, t0, t_mesh, t_bsp, t_end),
+    )
+    return Solution(mesh=fine, radiosity=radiosity, settings=settings, stats=stats)
