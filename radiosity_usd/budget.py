@@ -276,7 +276,9 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
                             min_area=settings.area_threshold)
         elements_c = float(estimate_elements(scene, np.maximum(hc, h)))
         vertices_c = VERTICES_PER_ESTIMATED_ELEMENT * elements_c
-        n_emit, k_emit, _, _ = shot_subsources(scene, settings, model)
+        from .twolevel import direct_settings
+
+        n_emit, k_emit, _, _ = shot_subsources(scene, direct_settings(settings, coarse.max_subsource_edge), model)
         _, _, _, k_refl = shot_subsources(scene, coarse, model)
         n_emit = min(n_emit, n_shots)
         direct_s = model.rays_per_pair * vertices * k_emit * ray + n_emit * model.shot_element_s * elements

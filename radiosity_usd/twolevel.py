@@ -105,6 +105,17 @@ def light_schedule(mesh: ReceiverMesh) -> np.ndarray:
     return lit[np.argsort(-power[lit], kind="stable")]
 
 
+def direct_settings(settings, coarse_subsource_edge: float):
+    """The settings of a two-level bake's lights' shots.  With exact penumbrae they cut
+    the lights into subsources as large as the coarse shots' do: a penumbra vertex
+    gets the exact visible part of every element of the light whatever the cut, which
+    only decides (one ray per subsource) which vertices are flagged, and a fine cut
+    costs rays in proportion to its subsources (docs/scale.md measures both)."""
+    if settings.penumbra != "exact":
+        return settings
+    return replace(settings, max_subsource_edge=max(settings.max_subsource_edge, coarse_subsource_edge))
+
+
 def solve_two_level(scene: Scene, settings, coarse_edge: float, coarse_subsource_edge: float, *,
                     progress=None, observer=None):
     """The uniform hybrid bake with bounced light received on a mesh of max edge
@@ -126,8 +137,9 @@ def solve_two_level(scene: Scene, settings, coarse_edge: float, coarse_subsource
 
     unshot_f = fine.element_emission.copy()
     emitted = float(np.sum(fine.element_area * (unshot_f @ LUMINANCE)))
-    direct, st1 = shoot_progressive(fine, bsp, settings, progress=progress, occluder_face=faces, observer=observer,
-                                    unshot=unshot_f, schedule=light_schedule(fine))
+    direct, st1 = shoot_progressive(fine, bsp, direct_settings(settings, coarse_subsource_edge), progress=progress,
+                                    occluder_face=faces, observer=observer, unshot=unshot_f,
+                                    schedule=light_schedule(fine))
     t_direct = time.perf_counter()
     unshot_c = transfer_unshot(fine, coarse, cmap, unshot_f)
     gathered = np.zeros((coarse.n_vertices, 3))
