@@ -276,9 +276,12 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
                             min_area=settings.area_threshold)
         elements_c = float(estimate_elements(scene, np.maximum(hc, h)))
         vertices_c = VERTICES_PER_ESTIMATED_ELEMENT * elements_c
-        from .twolevel import direct_settings
+        from .twolevel import LIGHT_SUBSOURCES, direct_settings
 
-        n_emit, k_emit, _, _ = shot_subsources(scene, direct_settings(settings, coarse.max_subsource_edge), model)
+        dset = direct_settings(settings, coarse.max_subsource_edge)
+        n_emit, k_emit, _, _ = shot_subsources(scene, dset, model)
+        if dset is not settings:
+            k_emit = max(k_emit, LIGHT_SUBSOURCES * n_emit)
         _, _, _, k_refl = shot_subsources(scene, coarse, model)
         n_emit = min(n_emit, n_shots)
         direct_s = model.rays_per_pair * vertices * k_emit * ray + n_emit * model.shot_element_s * elements

@@ -372,7 +372,7 @@ def stage_stats(mesh: ReceiverMesh, bsp: BSPTree, t0: float, t_mesh: float, t_bs
 
 def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, progress=None,
                       occluder_face=None, observer=None, unshot=None, emitted=None, schedule=None,
-                      gathered=None, first_shot=0, ray_origin="power"):
+                      gathered=None, first_shot=0, ray_origin="power", min_subsources=1):
     """The shooting loop on a ready mesh and BSP tree; returns (radiosity, stats).
 
     ``occluder_face (T,) int32``: scene face of each BSP triangle, needed by the
@@ -390,7 +390,9 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
       added to ``unshot`` at the end;
     * ``gathered (V, 3)``: adds what every vertex received before its reflectance
       (``d_rad = rho * gathered``); the penumbra treatment must be off with it;
-    * ``first_shot``: the number of the shots before this call, for ``progress``.
+    * ``first_shot``: the number of the shots before this call, for ``progress``;
+    * ``min_subsources``: cut every shot's patch into at least this many subsources
+      (by power: none carries more than its share).
 
     ``ray_origin``: where a subsource's visibility ray starts, ``"power"`` (default)
     the centroid of its unshot power (:func:`node_ray_origins`), ``"centroid"`` its
@@ -499,7 +501,8 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
         k = select_subsources(
             mesh.patch_roots[p], mesh.node_area, mesh.node_edge, node_u,
             mesh.node_child_start, mesh.node_child_count, mesh.node_children,
-            lum, max_power, settings.max_subsource_edge, subs,
+            lum, max_power if min_subsources <= 1 else min(max_power, float(patch_power[p]) / min_subsources),
+            settings.max_subsource_edge, subs,
         )
         use_hc = mode == "hemicube+rays"
         if mode == "auto":

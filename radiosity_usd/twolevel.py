@@ -105,12 +105,19 @@ def light_schedule(mesh: ReceiverMesh) -> np.ndarray:
     return lit[np.argsort(-power[lit], kind="stable")]
 
 
+#: a two-level bake's lights' shots cut each light into at least this many subsources
+LIGHT_SUBSOURCES = 16
+
+
 def direct_settings(settings, coarse_subsource_edge: float):
     """The settings of a two-level bake's lights' shots.  With exact penumbrae they cut
-    the lights into subsources as large as the coarse shots' do: a penumbra vertex
-    gets the exact visible part of every element of the light whatever the cut, which
-    only decides (one ray per subsource) which vertices are flagged, and a fine cut
-    costs rays in proportion to its subsources (docs/scale.md measures both)."""
+    the lights by the coarse shots' subsource edge, but each into at least
+    ``LIGHT_SUBSOURCES`` pieces: a penumbra vertex gets the exact visible part of every
+    element of the light whatever the cut, which only decides (one ray per subsource)
+    which vertices are flagged, while a fine cut costs rays in proportion to its
+    subsources.  Measured on the blocker room (tests/test_twolevel.py): the direct
+    light with 16 subsources is within 4e-6 (L1) of the one with 1,024, with 4 within
+    4e-4 and with 2 within 4e-3 (penumbra vertices missed)."""
     if settings.penumbra != "exact":
         return settings
     return replace(settings, max_subsource_edge=max(settings.max_subsource_edge, coarse_subsource_edge))
@@ -137,9 +144,10 @@ def solve_two_level(scene: Scene, settings, coarse_edge: float, coarse_subsource
 
     unshot_f = fine.element_emission.copy()
     emitted = float(np.sum(fine.element_area * (unshot_f @ LUMINANCE)))
-    direct, st1 = shoot_progressive(fine, bsp, direct_settings(settings, coarse_subsource_edge), progress=progress,
-                                    occluder_face=faces, observer=observer, unshot=unshot_f,
-                                    schedule=light_schedule(fine))
+    dset = direct_settings(settings, coarse_subsource_edge)
+    direct, st1 = shoot_progressive(fine, bsp, dset, progress=progress, occluder_face=faces, observer=observer,
+                                    unshot=unshot_f, schedule=light_schedule(fine),
+                                    min_subsources=LIGHT_SUBSOURCES if dset is not settings else 1)
     t_direct = time.perf_counter()
     unshot_c = transfer_unshot(fine, coarse, cmap, unshot_f)
     gathered = np.zeros((coarse.n_vertices, 3))

@@ -226,3 +226,37 @@ def test_large_subsources_of_a_half_covered_floor(origin):
         assert abs(rel) < 0.03
     else:
         assert rel < -0.15
+
+
+def test_exact_penumbrae_make_the_lights_cut_nearly_irrelevant():
+    """Why a two-level bake's lights' shots may take the coarse subsources: with exact
+    penumbrae the blocker room's direct light barely moves from 1,024 subsources to 16;
+    with 2 it does (vertices in the penumbra are missed)."""
+    from radiosity_usd.twolevel import LIGHT_SUBSOURCES, direct_settings
+
+    scene = blocker_room()
+    mesh = build_receiver_mesh(scene, 0.05)
+    bsp = build_occluders(scene)
+    va = _vertex_areas(mesh)
+
+    def direct(sub, n=1):
+        s = Settings(max_edge=0.05, max_subsource_edge=sub, max_subsource_power=1.0).resolved(scene)
+        b, st = shoot_progressive(mesh, bsp, s, unshot=mesh.element_emission.copy(), schedule=light_schedule(mesh),
+                                  min_subsources=n)
+        return b @ LUMINANCE, st["subsources"]
+
+    fine, k_fine = direct(0.02)
+    two, k_two = direct(4.0)
+    cut, k_cut = direct(4.0, LIGHT_SUBSOURCES)
+    assert k_fine == 1024 and k_two == 2 and LIGHT_SUBSOURCES <= k_cut <= 2 * LIGHT_SUBSOURCES
+
+    def l1(x):
+        return np.sum(va * np.abs(x - fine)) / np.sum(va * fine)
+
+    # measured: 2 subsources 4.4e-3, 16 subsources 3.3e-6
+    assert l1(two) > 1e-3
+    assert l1(cut) < 2e-5
+    # without the exact clip the cut matters, and direct_settings keeps the fine one
+    off = Settings(max_edge=0.05, penumbra="off").resolved(scene)
+    assert direct_settings(off, 4.0) is off
+    assert direct_settings(Settings(max_edge=0.05).resolved(scene), 4.0).max_subsource_edge == 4.0
