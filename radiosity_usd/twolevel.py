@@ -162,8 +162,9 @@ def solve_two_level(scene: Scene, settings, coarse_edge: float, coarse_subsource
     coarse_settings = replace(settings, max_edge=coarse_edge, max_subsource_edge=coarse_subsource_edge,
                               penumbra="off", max_shots=max(0, settings.max_shots - st1["shots"]))
     _, st2 = shoot_progressive(coarse, bsp, coarse_settings, progress=progress, occluder_face=faces,
-                               observer=None if observer is None else coarse_observer, unshot=unshot_c, emitted=emitted if emitted > 0 else None,
-                               gathered=gathered, first_shot=st1["shots"])
+                               observer=None if observer is None else coarse_observer, unshot=unshot_c,
+                               emitted=emitted if emitted > 0 else None, gathered=gathered,
+                               first_shot=st1["shots"])
     radiosity = direct + bounced()
     t_end = time.perf_counter()
     if not np.all(np.isfinite(radiosity)) or np.any(radiosity < 0):
