@@ -260,3 +260,13 @@ def test_exact_penumbrae_make_the_lights_cut_nearly_irrelevant():
     off = Settings(max_edge=0.05, penumbra="off").resolved(scene)
     assert direct_settings(off, 4.0) is off
     assert direct_settings(Settings(max_edge=0.05).resolved(scene), 4.0).max_subsource_edge == 4.0
+
+
+def test_a_scene_that_emits_nothing_builds_no_occluder_tree():
+    scene = blocker_room()
+    assert build_occluders(scene).v0.shape[0] > 0
+    scene.face_emission[:] = 0.0
+    assert build_occluders(scene).v0.shape[0] == 0
+    sol = solve(scene, Settings(max_edge=0.3))
+    assert sol.stats["occluder_triangles"] == 0 and sol.stats["shots"] == 0
+    assert np.all(sol.radiosity == 0.0)
