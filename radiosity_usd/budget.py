@@ -252,7 +252,8 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
     and subsources), and meshes both.  Returns every term (seconds) and
     ``seconds``, their sum.
     """
-    from .solver import coarse_subsource_edge, two_level
+    from .solver import two_level
+    from .twolevel import coarse_subsource_edge, direct_shots
 
     h = face_max_edges(scene, settings.max_edge, max_subsource_power=settings.max_subsource_power,
                        min_area=settings.area_threshold)
@@ -276,12 +277,9 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
                             min_area=settings.area_threshold)
         elements_c = float(estimate_elements(scene, np.maximum(hc, h)))
         vertices_c = VERTICES_PER_ESTIMATED_ELEMENT * elements_c
-        from .twolevel import LIGHT_SUBSOURCES, direct_settings
-
-        dset = direct_settings(settings, coarse.max_subsource_edge)
+        dset, min_subs = direct_shots(settings)
         n_emit, k_emit, _, _ = shot_subsources(scene, dset, model)
-        if dset is not settings:
-            k_emit = max(k_emit, LIGHT_SUBSOURCES * n_emit)
+        k_emit = max(k_emit, min_subs * n_emit)
         _, _, _, k_refl = shot_subsources(scene, coarse, model)
         n_emit = min(n_emit, n_shots)
         direct_s = model.rays_per_pair * vertices * k_emit * ray + n_emit * model.shot_element_s * elements

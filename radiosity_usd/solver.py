@@ -319,12 +319,6 @@ def two_level(settings: Settings) -> bool:
             and settings.indirect_max_edge >= TWO_LEVEL_RATIO * settings.max_edge)
 
 
-def coarse_subsource_edge(settings: Settings) -> float:
-    """The subsource edge of a two-level bake's coarse shots: as many coarse elements
-    long as the output's subsources are output elements (default: 4 x indirect_max_edge)."""
-    return settings.max_subsource_edge * settings.indirect_max_edge / settings.max_edge
-
-
 def solve(scene: Scene, settings: Settings | None = None, *, progress=None, observer=None) -> Solution:
     """Mesh the scene and shoot until the unshot power is below the tolerance.
 
@@ -344,8 +338,7 @@ def solve(scene: Scene, settings: Settings | None = None, *, progress=None, obse
     if two_level(settings):
         from .twolevel import solve_two_level
 
-        return solve_two_level(scene, settings, settings.indirect_max_edge, coarse_subsource_edge(settings),
-                               progress=progress, observer=observer)
+        return solve_two_level(scene, settings, progress=progress, observer=observer)
     t0 = time.perf_counter()
     mesh = build_receiver_mesh(
         scene,

@@ -31,6 +31,7 @@ from dataclasses import replace
 import numpy as np
 
 from .errors import SolverError
+from .kernels.surface import locate
 from .meshing import LUMINANCE, ReceiverMesh, build_nested_meshes
 from .scene import Scene
 from .surface_values import apply_textures
@@ -59,25 +60,20 @@ def interpolation(fine: ReceiverMesh, coarse: ReceiverMesh, cmap: np.ndarray):
     """Linear interpolation from coarse vertices to fine ones: ``(idx, w)``, each
     (V_f, 3), with ``value_f = sum_k w[:, k] * value_c[idx[:, k]]``.  A fine
     vertex is interpolated in the coarse element of one of its fine elements
-    (barycentric coordinates of its point); on a coarse edge both elements give
-    the same value."""
+    (barycentric coordinates of its point, clamped for rounding by
+    :func:`radiosity_usd.kernels.surface.locate`, here with that one element as
+    the only candidate); on a coarse edge both elements give the same value."""
     V = fine.n_vertices
     elem_of = np.empty(V, np.int64)
     elem_of[fine.element_vertices.reshape(-1)] = np.repeat(np.arange(fine.n_elements), 3)
     ce = cmap[elem_of]
-    idx = coarse.element_vertices[ce].astype(np.int64)
-    tri = coarse.ref_points[coarse.vertex_point[idx]]  # (V, 3, 3)
-    p = fine.ref_points[fine.vertex_point]
-    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-    n = np.cross(b - a, c - a)
-    nn = np.einsum("ij,ij->i", n, n)
+    corners = np.ascontiguousarray(coarse.vertex_point[coarse.element_vertices], np.int64)
+    tri = np.empty(V, np.int64)
     w = np.empty((V, 3))
-    w[:, 0] = np.einsum("ij,ij->i", np.cross(c - b, p - b), n) / nn
-    w[:, 1] = np.einsum("ij,ij->i", np.cross(a - c, p - c), n) / nn
-    w[:, 2] = 1.0 - w[:, 0] - w[:, 1]
-    np.clip(w, 0.0, 1.0, out=w)  # rounding outside the triangle
-    w /= w.sum(axis=1, keepdims=True)
-    return idx, w
+    one = np.arange(V, dtype=np.int64)
+    locate(coarse.ref_points, corners, np.arange(V + 1, dtype=np.int64), np.ascontiguousarray(ce, np.int64),
+           np.ascontiguousarray(fine.ref_points[fine.vertex_point]), one, tri, w)
+    return coarse.element_vertices[ce].astype(np.int64), w
 
 
 def interpolate(idx: np.ndarray, w: np.ndarray, values: np.ndarray) -> np.ndarray:
@@ -109,26 +105,37 @@ def light_schedule(mesh: ReceiverMesh) -> np.ndarray:
 LIGHT_SUBSOURCES = 16
 
 
-def direct_settings(settings, coarse_subsource_edge: float):
-    """The settings of a two-level bake's lights' shots.  With exact penumbrae they cut
+def coarse_subsource_edge(settings) -> float:
+    """The subsource edge of a two-level bake's coarse shots (resolved settings): as many
+    coarse elements long as the output's subsources are output elements (default:
+    4 x indirect_max_edge)."""
+    return settings.max_subsource_edge * settings.indirect_max_edge / settings.max_edge
+
+
+def direct_shots(settings):
+    """``(settings, min_subsources)`` of a two-level bake's lights' shots (resolved
+    settings in).  With exact penumbrae they cut
     the lights by the coarse shots' subsource edge, but each into at least
     ``LIGHT_SUBSOURCES`` pieces: a penumbra vertex gets the exact visible part of every
     element of the light whatever the cut, which only decides (one ray per subsource)
     which vertices are flagged, while a fine cut costs rays in proportion to its
     subsources.  Measured on the blocker room (tests/test_twolevel.py): the direct
     light with 16 subsources is within 4e-6 (L1) of the one with 1,024, with 4 within
-    4e-4 and with 2 within 4e-3 (penumbra vertices missed)."""
+    4e-4 and with 2 within 4e-3 (penumbra vertices missed).  Other penumbra
+    methods keep the output's cut."""
     if settings.penumbra != "exact":
-        return settings
-    return replace(settings, max_subsource_edge=max(settings.max_subsource_edge, coarse_subsource_edge))
+        return settings, 1
+    edge = max(settings.max_subsource_edge, coarse_subsource_edge(settings))
+    return replace(settings, max_subsource_edge=edge), LIGHT_SUBSOURCES
 
 
-def solve_two_level(scene: Scene, settings, coarse_edge: float, coarse_subsource_edge: float, *,
-                    progress=None, observer=None):
+def solve_two_level(scene: Scene, settings, *, progress=None, observer=None):
     """The uniform hybrid bake with bounced light received on a mesh of max edge
-    ``coarse_edge`` (settings resolved, ``coarse_edge > settings.max_edge``)."""
+    ``settings.indirect_max_edge`` (settings resolved, :func:`radiosity_usd.solver.two_level`)."""
     from .solver import Solution, build_occluders, occluder_faces, shoot_progressive, stage_stats
 
+    coarse_edge = settings.indirect_max_edge
+    coarse_sub = coarse_subsource_edge(settings)
     t0 = time.perf_counter()
     coarse, fine, parent = build_nested_meshes(
         scene, coarse_edge, settings.max_edge, crease_angle_deg=settings.crease_angle,
@@ -144,10 +151,9 @@ def solve_two_level(scene: Scene, settings, coarse_edge: float, coarse_subsource
 
     unshot_f = fine.element_emission.copy()
     emitted = float(np.sum(fine.element_area * (unshot_f @ LUMINANCE)))
-    dset = direct_settings(settings, coarse_subsource_edge)
+    dset, min_subs = direct_shots(settings)
     direct, st1 = shoot_progressive(fine, bsp, dset, progress=progress, occluder_face=faces, observer=observer,
-                                    unshot=unshot_f, schedule=light_schedule(fine),
-                                    min_subsources=LIGHT_SUBSOURCES if dset is not settings else 1)
+                                    unshot=unshot_f, schedule=light_schedule(fine), min_subsources=min_subs)
     t_direct = time.perf_counter()
     unshot_c = transfer_unshot(fine, coarse, cmap, unshot_f)
     gathered = np.zeros((coarse.n_vertices, 3))
@@ -159,7 +165,7 @@ def solve_two_level(scene: Scene, settings, coarse_edge: float, coarse_subsource
     def coarse_observer(shot, residual, _mesh, _radiosity):
         observer(shot, residual, fine, direct + bounced())
 
-    coarse_settings = replace(settings, max_edge=coarse_edge, max_subsource_edge=coarse_subsource_edge,
+    coarse_settings = replace(settings, max_edge=coarse_edge, max_subsource_edge=coarse_sub,
                               penumbra="off", max_shots=max(0, settings.max_shots - st1["shots"]))
     _, st2 = shoot_progressive(coarse, bsp, coarse_settings, progress=progress, occluder_face=faces,
                                observer=None if observer is None else coarse_observer, unshot=unshot_c,
@@ -181,7 +187,7 @@ def solve_two_level(scene: Scene, settings, coarse_edge: float, coarse_subsource
         direct_shots=st1["shots"],
         coarse_shots=st2["shots"],
         coarse_max_edge=float(coarse_edge),
-        coarse_subsource_edge=float(coarse_subsource_edge),
+        coarse_subsource_edge=float(coarse_sub),
         coarse_vertices=coarse.n_vertices,
         coarse_elements=coarse.n_elements,
         time_direct_s=t_direct - t_bsp,

@@ -20,6 +20,17 @@ def nested(scene, coarse_edge, max_edge):
     return coarse, fine, coarse_elements(fine, coarse, parent)
 
 
+def _barycentric(tri, p):
+    """(n, 3) barycentric coordinates of points p (n, 3) in triangles tri (n, 3, 3),
+    unclamped, and the points' distances from the triangles' planes."""
+    a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+    n = np.cross(b - a, c - a)
+    nn = np.einsum("ij,ij->i", n, n)
+    l0 = np.einsum("ij,ij->i", np.cross(c - b, p - b), n) / nn
+    l1 = np.einsum("ij,ij->i", np.cross(a - c, p - c), n) / nn
+    return np.stack([l0, l1, 1 - l0 - l1], axis=1), np.abs(np.einsum("ij,ij->i", p - a, n)) / np.sqrt(nn)
+
+
 def test_every_fine_element_lies_inside_its_coarse_element():
     coarse, fine, cmap = nested(blocker_room(), 0.5, 0.12)
     assert fine.n_elements > 8 * coarse.n_elements
@@ -31,16 +42,10 @@ def test_every_fine_element_lies_inside_its_coarse_element():
     # every fine corner has barycentric coordinates in [0, 1] in its coarse triangle
     tri = coarse.ref_points[coarse.vertex_point[coarse.element_vertices[cmap]]]
     for k in range(3):
-        p = fine.ref_points[fine.vertex_point[fine.element_vertices[:, k]]]
-        a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-        n = np.cross(b - a, c - a)
-        nn = np.einsum("ij,ij->i", n, n)
-        l0 = np.einsum("ij,ij->i", np.cross(c - b, p - b), n) / nn
-        l1 = np.einsum("ij,ij->i", np.cross(a - c, p - c), n) / nn
-        l2 = 1 - l0 - l1
-        assert min(l0.min(), l1.min(), l2.min()) > -1e-9
+        lam, off_plane = _barycentric(tri, fine.ref_points[fine.vertex_point[fine.element_vertices[:, k]]])
+        assert lam.min() > -1e-9
         # and lies on its plane
-        assert np.max(np.abs(np.einsum("ij,ij->i", p - a, n)) / np.sqrt(nn)) < 1e-12
+        assert off_plane.max() < 1e-12
 
 
 def test_interpolation_reproduces_linear_fields_and_is_continuous():
@@ -55,19 +60,11 @@ def test_interpolation_reproduces_linear_fields_and_is_continuous():
     # a non-linear field: a fine vertex shared by elements of two coarse elements
     # gets the same value from either
     f = np.sin(3 * cp).sum(axis=1)[:, None] * np.ones(3)
-    ev = fine.element_vertices
+    tri = coarse.ref_points[coarse.vertex_point[coarse.element_vertices[cmap]]]
     for k in range(3):
-        v = ev[:, k]
-        ce = cmap
-        tri = coarse.ref_points[coarse.vertex_point[coarse.element_vertices[ce]]]
-        a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
-        n = np.cross(b - a, c - a)
-        nn = np.einsum("ij,ij->i", n, n)
-        p = fp[v]
-        l0 = np.einsum("ij,ij->i", np.cross(c - b, p - b), n) / nn
-        l1 = np.einsum("ij,ij->i", np.cross(a - c, p - c), n) / nn
-        lam = np.stack([l0, l1, 1 - l0 - l1], axis=1)
-        each = np.einsum("vk,vkc->vc", lam, f[coarse.element_vertices[ce]])
+        v = fine.element_vertices[:, k]
+        lam, _ = _barycentric(tri, fp[v])
+        each = np.einsum("vk,vkc->vc", lam, f[coarse.element_vertices[cmap]])
         assert np.max(np.abs(each - interpolate(idx, w, f)[v])) < 1e-9
 
 
@@ -232,7 +229,7 @@ def test_exact_penumbrae_make_the_lights_cut_nearly_irrelevant():
     """Why a two-level bake's lights' shots may take the coarse subsources: with exact
     penumbrae the blocker room's direct light barely moves from 1,024 subsources to 16;
     with 2 it does (vertices in the penumbra are missed)."""
-    from radiosity_usd.twolevel import LIGHT_SUBSOURCES, direct_settings
+    from radiosity_usd.twolevel import LIGHT_SUBSOURCES, coarse_subsource_edge, direct_shots
 
     scene = blocker_room()
     mesh = build_receiver_mesh(scene, 0.05)
@@ -256,10 +253,13 @@ def test_exact_penumbrae_make_the_lights_cut_nearly_irrelevant():
     # measured: 2 subsources 4.4e-3, 16 subsources 3.3e-6
     assert l1(two) > 1e-3
     assert l1(cut) < 2e-5
-    # without the exact clip the cut matters, and direct_settings keeps the fine one
+    # without the exact clip the cut matters, and direct_shots keeps the fine one
     off = Settings(max_edge=0.05, penumbra="off").resolved(scene)
-    assert direct_settings(off, 4.0) is off
-    assert direct_settings(Settings(max_edge=0.05).resolved(scene), 4.0).max_subsource_edge == 4.0
+    assert direct_shots(off) == (off, 1)
+    exact = Settings(max_edge=0.05).resolved(scene)
+    dset, n = direct_shots(exact)
+    assert n == LIGHT_SUBSOURCES
+    assert dset.max_subsource_edge == coarse_subsource_edge(exact) > exact.max_subsource_edge
 
 
 def test_a_scene_that_emits_nothing_builds_no_occluder_tree():
