@@ -134,6 +134,11 @@ class TimeModel:
     """The Python loop around the kernel per shot (patch powers, gather), per element."""
     write_vertex_s: float = 2.0e-6
     """Writing the layer (mesh_bakes, USD arrays, save), per vertex."""
+    record_factor: float = 2.0
+    """A recorded shot (solver.ShotRows: rays to up to four points per subsource) costs
+    this many unrecorded shots of the same patch."""
+    row_pair_s: float = 2.0e-8
+    """A repeated shot's product, per (vertex, subsource) pair of its patch."""
     patch_share: float = 1.0 / 6.0
     """Effective share of the reflecting patches one shot's power is drawn from
     (:func:`estimate_shots`)."""
@@ -233,6 +238,25 @@ def shot_subsources(scene, settings, model: "TimeModel | None" = None):
     return n_emit, k_emit, n_refl, k_refl
 
 
+def reflector_seconds(n_shots: int, n_patches: int, vertices: float, k: float, ray: float, loop_s: float,
+                      model: TimeModel) -> float:
+    """Seconds of ``n_shots`` reflector shots at ``vertices`` receivers, ``k`` subsources
+    each, with the recorded and repeated shots of solver.ShotRows: every patch's
+    first shot casts its rays, its second is recorded (``record_factor`` shots), the
+    rest are sparse products (``row_pair_s`` per pair); at most ``n_patches`` of each
+    of the first two kinds.  ``loop_s``: the Python loop around every shot."""
+    from .solver import RECORD_AFTER, SHOT_ROWS_BYTES
+
+    pairs = model.rays_per_pair * vertices * k
+    if SHOT_ROWS_BYTES <= 0 or 13 * pairs > SHOT_ROWS_BYTES:
+        return n_shots * (pairs * ray + loop_s)
+    plain = min(n_shots, RECORD_AFTER * n_patches)
+    recorded = min(n_shots - plain, n_patches)
+    repeated = n_shots - plain - recorded
+    return (plain * pairs * ray + recorded * model.record_factor * pairs * ray
+            + repeated * pairs * model.row_pair_s + n_shots * loop_s)
+
+
 def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
     """Predicted wall-clock seconds of a bake of ``scene`` with resolved ``settings``, per stage.
 
@@ -244,12 +268,13 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
         mesh   = mesh_element_s * elements
         bsp    = bsp_s * T log2 T
         shot   = rays_per_pair * vertices * k * ray_s (T / 1000) ** ray_exponent + shot_element_s * elements
-        shoot  = shots * shot              (bounded by settings.max_shots)
+        shoot  = the lights' shots + reflector_seconds(the other shots)   (bounded by settings.max_shots)
         write  = write_vertex_s * vertices
 
     A two-level bake (radiosity_usd/twolevel.py) shoots its lights at the output
     vertices and the other shots at the coarse mesh's (its own elements, vertices
-    and subsources), and meshes both.  Returns every term (seconds) and
+    and subsources; most of them repeated from recordings, :func:`reflector_seconds`),
+    and meshes both.  Returns every term (seconds) and
     ``seconds``, their sum.
     """
     from .solver import two_level
@@ -267,7 +292,11 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
     ray = model.ray_s * (max(T, 1.0) / 1000.0) ** model.ray_exponent
     rays_per_shot = model.rays_per_pair * vertices * k
     per_shot = rays_per_shot * ray + model.shot_element_s * elements
-    shoot_s = n_shots * per_shot
+    n_emit, k_emit, _, k_refl = shot_subsources(scene, settings, model)
+    n_emit = min(n_emit, n_shots)
+    shoot_s = (model.rays_per_pair * vertices * k_emit * ray + n_emit * model.shot_element_s * elements
+               + reflector_seconds(n_shots - n_emit, shots["patches"], vertices, k_refl, ray,
+                                   model.shot_element_s * elements, model))
     mesh_elements = elements
     extra = {}
     if two_level(settings):
@@ -283,8 +312,10 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
         _, _, _, k_refl = shot_subsources(scene, coarse, model)
         n_emit = min(n_emit, n_shots)
         direct_s = model.rays_per_pair * vertices * k_emit * ray + n_emit * model.shot_element_s * elements
-        coarse_shot = model.rays_per_pair * vertices_c * k_refl * ray + model.shot_element_s * elements_c
-        shoot_s = direct_s + (n_shots - n_emit) * coarse_shot
+        coarse_s = reflector_seconds(n_shots - n_emit, shots["patches"], vertices_c, k_refl, ray,
+                                     model.shot_element_s * elements_c, model)
+        coarse_shot = coarse_s / max(n_shots - n_emit, 1)
+        shoot_s = direct_s + coarse_s
         mesh_elements = elements + elements_c
         extra = {"coarse_vertices": int(vertices_c), "direct_s": direct_s, "coarse_seconds_per_shot": coarse_shot}
     out = {

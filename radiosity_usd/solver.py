@@ -30,10 +30,10 @@ import numpy as np
 from .accel import BSPTree, build_bsp
 from .errors import SolverError
 from .kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
-from .kernels.shoot import (PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae,
+from .kernels.shoot import (MAX_VIS, PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae,
                             count_front, flag_neighbours, gather_to_elements, node_ray_origins, node_unshot,
-                            refine_penumbrae,
-                            select_subsources, shoot, shoot_hemicubes)
+                            record_rows, refine_penumbrae, row_lengths, select_subsources, shoot,
+                            shoot_hemicubes, shoot_rows, vis_weights)
 from .meshing import LUMINANCE, ReceiverMesh, build_receiver_mesh
 from .scene import FACE_KIND_LIGHT, Scene
 from .surface_values import apply_textures
@@ -53,6 +53,19 @@ SOLVER_METHODS = ("hybrid", "hemicube", "wallace")
 
 #: memory for the hemicubes of one batch (bytes)
 HEMICUBE_BATCH_BYTES = 64 << 20
+
+#: memory the recorded rows of repeated shots may take (bytes, 13 per entry):
+#: :class:`ShotRows`
+SHOT_ROWS_BYTES = 256 << 20
+
+#: a patch's shots are recorded from its shot with this many before it on
+#: (:class:`ShotRows`; a recording casts about four times a shot's rays)
+RECORD_AFTER = 1
+
+#: exact penumbrae of a light that sends the same everywhere are clipped on its
+#: root triangles, not its subsources (the clip is exact whatever the piece;
+#: fewer, larger pieces meet each occluder fewer times)
+CLIP_WHOLE_LIGHTS = True
 
 #: the pre-test never calls a vertex invisible while its own polygon is in a
 #: pixel within this radius of its own (thesis §4.1: the 8 neighbours)
@@ -188,6 +201,65 @@ class Solution:
     def radiance(self) -> np.ndarray:
         """Outgoing radiance L = B / pi (W sr^-1 m^-2) at every vertex."""
         return self.radiosity / math.pi
+
+
+class ShotRows:
+    """The recorded shots of patches that shoot again and again (rays mode, reflectors).
+
+    Progressive refinement shoots the large patches of a scene many times: every
+    small patch's shot sends them light to send on (the scale room's walls and
+    floor shoot 50 to 190 times each and took 94 % of its shooting).  Their cut
+    into subsources, their form factors and their visibility stay the same from
+    one shot to the next; only the unshot radiosity changes.  The shot of a patch
+    that shot ``RECORD_AFTER`` times before is recorded (:func:`record_rows`): for
+    every vertex, every node it receives from whole, that node's form factor and
+    which of its ``VIS_DEPTH``-levels-down descendants' centroids the vertex sees,
+    one ray each.  That shot and the patch's later ones are then a sparse product
+    (:func:`shoot_rows`): form factor x the node's unshot radiosity x the share of
+    its unshot power on the descendants seen.  So a subsource's visibility
+    follows where its power is, as the single ray from its power centroid
+    (:func:`node_ray_origins`) does in an unrecorded shot, on four points.
+    A recording is of the patch's cut by edge and shape alone (every node, dark or
+    not) and serves every shot whose subsources are nodes of it: all shots but
+    those whose power cut a node further (``max_subsource_power``).
+    At most ``budget`` bytes are kept; patches that do not fit shoot as before.
+    """
+
+    def __init__(self, budget: int):
+        self.budget = int(budget)
+        self.used = 0
+        self.peak = 0
+        self.rows: dict[int, tuple] = {}
+        self.repeated = 0
+        self.recorded = 0
+
+    def lookup(self, p: int, subs: np.ndarray):
+        """The rows of patch ``p`` if they serve a shot cut into ``subs`` (every one a
+        node of the recorded cut), else None (and forgotten)."""
+        e = self.rows.get(p)
+        if e is None:
+            return None
+        if np.isin(subs, e[3]).all():
+            self.repeated += 1
+            return e
+        self.used -= sum(a.nbytes for a in self.rows.pop(p))
+        return None
+
+    def fits(self, n_entries: int, n_vertices: int) -> bool:
+        return self.used + 13 * n_entries + 8 * (n_vertices + 1) <= self.budget
+
+    def store(self, p: int, start: np.ndarray, node: np.ndarray, ff: np.ndarray, vis: np.ndarray,
+              subs: np.ndarray):
+        """Keep patch ``p``'s rows without the entries the vertex sees nothing of."""
+        keep = vis != 0
+        cs = np.zeros(len(vis) + 1, np.int64)
+        np.cumsum(keep, out=cs[1:])
+        e = (cs[start], node[keep], ff[keep], subs.copy(), vis[keep])
+        self.rows[p] = e
+        self.used += sum(a.nbytes for a in e)
+        self.peak = max(self.peak, self.used)
+        self.recorded += 1
+        return e
 
 
 def _occluding(scene: Scene) -> np.ndarray:
@@ -373,7 +445,8 @@ def stage_stats(mesh: ReceiverMesh, bsp: BSPTree, t0: float, t_mesh: float, t_bs
 
 def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, progress=None,
                       occluder_face=None, observer=None, unshot=None, emitted=None, schedule=None,
-                      gathered=None, first_shot=0, ray_origin="power", min_subsources=1):
+                      gathered=None, first_shot=0, ray_origin="power", min_subsources=1,
+                      shot_rows_bytes=SHOT_ROWS_BYTES):
     """The shooting loop on a ready mesh and BSP tree; returns (radiosity, stats).
 
     ``occluder_face (T,) int32``: scene face of each BSP triangle, needed by the
@@ -394,6 +467,9 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     * ``first_shot``: the number of the shots before this call, for ``progress``;
     * ``min_subsources``: cut every shot's patch into at least this many subsources
       (by power: none carries more than its share).
+
+    ``shot_rows_bytes``: memory for the recorded shots of patches that shoot
+    again (:class:`ShotRows`); 0 casts every shot's rays anew.
 
     ``ray_origin``: where a subsource's visibility ray starts, ``"power"`` (default)
     the centroid of its unshot power (:func:`node_ray_origins`), ``"centroid"`` its
@@ -478,6 +554,13 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     residual = 1.0
     t_vis = 0.0
     t_penumbra = 0.0
+    cache = ShotRows(shot_rows_bytes) if shot_rows_bytes > 0 else None
+    patch_shots = np.zeros(len(patch_start), np.int64)
+    row_len = np.zeros(V, np.int64) if cache is not None else None
+    vis_w = np.zeros((mesh.node_area.shape[0], MAX_VIS)) if cache is not None else None
+    ones_n = np.ones((mesh.node_area.shape[0], 3)) if cache is not None else None
+    geo_subs = np.empty_like(subs) if cache is not None else None
+    recorded_rays = 0
     while True:
         patch_power = np.add.reduceat(elem_power, patch_start) if patch_start.size else np.zeros(0)
         residual = float(patch_power.sum()) / emitted
@@ -551,14 +634,51 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             hc_count = pretest_counts.sum(axis=0)
             hc_shots += 1
         else:
-            shoot(
-                vpos, mesh.vertex_normal, mesh.vertex_reflectance if ones is None else ones, mesh.vertex_receiver,
-                mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
-                mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
-                subs, k, near2, settings.ray_epsilon,
-                *packed,
-                d_rad, rays, mixed,
-            )
+            vrho = mesh.vertex_reflectance if ones is None else ones
+            # a light's shot with a penumbra treatment needs its rays (``mixed``)
+            rows = None
+            if cache is not None and not (settings.penumbra != "off" and lights[p]):
+                rows = cache.lookup(p, subs[:k])
+                if rows is None and patch_shots[p] >= RECORD_AFTER:
+                    # the cut by edge and shape alone (dark nodes too)
+                    kg = select_subsources(
+                        mesh.patch_roots[p], mesh.node_area, mesh.node_edge, ones_n,
+                        mesh.node_child_start, mesh.node_child_count, mesh.node_children,
+                        lum, np.inf, settings.max_subsource_edge, geo_subs,
+                    )
+                    geo = geo_subs[:kg]
+                if rows is None and patch_shots[p] >= RECORD_AFTER and np.isin(subs[:k], geo).all():
+                    row_lengths(vpos, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points, mesh.node_normal,
+                                mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count,
+                                mesh.node_children, geo, kg, near2, settings.ray_epsilon, row_len)
+                    if cache.fits(int(row_len.sum()), V):
+                        start = np.zeros(V + 1, np.int64)
+                        np.cumsum(row_len, out=start[1:])
+                        n_entries = int(start[-1])
+                        row_node = np.empty(n_entries, np.int32)
+                        row_ff = np.empty(n_entries)
+                        row_vis = np.empty(n_entries, np.uint8)
+                        record_rows(vpos, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points,
+                                    mesh.node_normal, mesh.node_centroid, mesh.node_area, mesh.node_child_start,
+                                    mesh.node_child_count, mesh.node_children, geo, kg, near2,
+                                    settings.ray_epsilon, *packed, start, row_node, row_ff, row_vis, rays)
+                        recorded_rays += int(rays.sum())
+                        rows = cache.store(p, start, row_node, row_ff, row_vis, geo)
+                        del row_node, row_ff, row_vis
+            if rows is not None:
+                vis_weights(ns, ne, mesh.node_area, node_u, mesh.node_child_start, mesh.node_child_count,
+                            mesh.node_children, lum, vis_w)
+                shoot_rows(rows[0], rows[1], rows[2], rows[4], vis_w, node_u, vrho, mesh.vertex_receiver,
+                           d_rad, rays, mixed)
+            else:
+                shoot(
+                    vpos, mesh.vertex_normal, vrho, mesh.vertex_receiver,
+                    mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
+                    mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
+                    subs, k, near2, settings.ray_epsilon,
+                    *packed,
+                    d_rad, rays, mixed,
+                )
             if ones is not None:
                 gathered += d_rad
                 d_rad *= mesh.vertex_reflectance
@@ -571,11 +691,19 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             # this keeps them equal
             flag_neighbours(mesh.element_vertices, mixed, PENUMBRA_RINGS)
             if settings.penumbra == "exact":
+                # the clip is exact whatever the piece: a light that sends the same
+                # everywhere is clipped whole (its roots), not by its subsources
+                l0, l1 = int(mesh.patch_leaf_start[p]), int(mesh.patch_leaf_stop[p])
+                u = unshot[l0:l1]
+                if CLIP_WHOLE_LIGHTS and np.all(np.abs(u - u[0]) <= 1e-12 * np.abs(u[0])):
+                    clip_subs = np.ascontiguousarray(mesh.patch_roots[p], dtype=np.int32)
+                else:
+                    clip_subs = subs[:k]
                 clip_penumbrae(
                     vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
                     mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
                     mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
-                    subs, k, near2, settings.ray_epsilon, float(settings.penumbra_tolerance),
+                    clip_subs, len(clip_subs), near2, settings.ray_epsilon, float(settings.penumbra_tolerance),
                     *packed, lum, received,
                     mixed, d_rad, rays, clips, clip_fallbacks,
                 )
@@ -599,6 +727,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             expected[i] += c_hc if use_hc else c_rays
             scale[i] = measured[i] / expected[i] if expected[i] > 0 else 1.0
         unshot[l0:l1] = 0.0
+        patch_shots[p] += 1
         gather_to_elements(mesh.element_vertices, d_rad, unshot if pending is None else pending)
         received += d_rad
         elem_power = mesh.element_area * ((unshot if pending is None else unshot + pending) @ lum)
@@ -613,9 +742,12 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
         unshot += pending
     if not np.all(np.isfinite(received)) or np.any(received < 0):
         raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
-    stats.update(shots=shots, rays=total_rays, subsources=total_subs, residual=residual,
+    stats.update(shots=shots, rays=total_rays + recorded_rays, subsources=total_subs, residual=residual,
                  time_receive_s=t_vis, time_penumbra_s=t_penumbra, penumbra_vertex_shots=n_penumbra,
-                 penumbra_clips=int(clips.sum()), penumbra_clip_fallbacks=int(clip_fallbacks.sum()))
+                 penumbra_clips=int(clips.sum()), penumbra_clip_fallbacks=int(clip_fallbacks.sum()),
+                 rays_recorded=recorded_rays, repeated_shots=cache.repeated if cache is not None else 0,
+                 recorded_shots=cache.recorded if cache is not None else 0,
+                 shot_rows_peak_bytes=cache.peak if cache is not None else 0)
     if mode != "rays":
         stats.update(hemicube_shots=hc_shots, pretest_visible=int(hc_count[2]),
                      pretest_invisible=int(hc_count[1]), pretest_ambiguous=int(hc_count[0]),

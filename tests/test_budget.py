@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from radiosity_usd import budget
+from radiosity_usd import budget, solver
 from radiosity_usd.io.usd_reader import read_stage
 from radiosity_usd.kernels.shoot import select_subsources
 from radiosity_usd.meshing import LUMINANCE, build_receiver_mesh
@@ -84,12 +84,32 @@ def test_rho_is_the_area_weighted_reflectance(thesis):
     assert est["rho"] == pytest.approx(float(np.sum(area[refl] * rho[refl]) / np.sum(area[refl])))
 
 
-def test_time_terms_add_up_and_max_shots_caps(thesis):
+def test_time_terms_add_up_and_max_shots_caps(thesis, monkeypatch):
     s = Settings(max_edge=0.3).resolved(thesis)
     est = budget.estimate_bake(thesis, s)
     parts = est["read_s"] + est["mesh_s"] + est["bsp_s"] + est["shoot_s"] + est["write_s"]
     assert est["seconds"] == pytest.approx(parts)
-    assert est["shoot_s"] == pytest.approx(est["shots"] * est["seconds_per_shot"])
+    # every reflecting patch's first shot casts its rays, its second is recorded
+    # (solver.ShotRows), the rest repeat the recording
+    n_emit, k_emit, _, k_refl = budget.shot_subsources(thesis, s)
+    m = budget.TimeModel()
+    ray = m.ray_s * (est["occluder_triangles"] / 1000) ** m.ray_exponent
+    loop = m.shot_element_s * est["elements"]
+    shot = m.rays_per_pair * est["vertices"] * k_refl * ray
+    n_refl = est["shots"] - n_emit
+    patches = budget.estimate_shots(thesis, s)["patches"]
+    first = min(n_refl, patches)
+    recorded = min(n_refl - first, patches)
+    assert 0 < recorded and first + recorded < n_refl
+    lights = m.rays_per_pair * est["vertices"] * k_emit * ray
+    assert est["shoot_s"] == pytest.approx(lights + (first + m.record_factor * recorded) * shot
+                                           + (n_refl - first - recorded) * shot * m.row_pair_s / ray
+                                           + est["shots"] * loop, rel=1e-3)  # vertices rounded
+    # without recorded shots every reflector shot casts its rays
+    monkeypatch.setattr(solver, "SHOT_ROWS_BYTES", 0)
+    plain = budget.estimate_bake(thesis, s)
+    assert plain["shoot_s"] == pytest.approx(lights + n_refl * shot + plain["shots"] * loop, rel=1e-3)
+    monkeypatch.undo()
     assert est["bytes"] == budget.estimate_bake_memory(thesis, s)["bytes"]
     s.max_shots = 3
     assert budget.estimate_bake_time(thesis, s)["shots"] == 3

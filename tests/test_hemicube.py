@@ -31,6 +31,7 @@ from radiosity_usd.solver import (
     Settings,
     build_occluders,
     occluder_faces,
+    shoot_progressive,
     solve,
     vertex_faces,
     visibility_cost,
@@ -236,7 +237,9 @@ def _max_rel(a, b):
 
 
 @pytest.mark.parametrize("R", [16, 64])
-def test_modes_give_identical_radiosity(R):
+def test_modes_give_identical_radiosity(R, monkeypatch):
+    # every shot cast anew: a recorded shot (solver.ShotRows) sees from other points
+    monkeypatch.setitem(shoot_progressive.__kwdefaults__, "shot_rows_bytes", 0)
     scene = _room_with_blocker()
     base = dict(max_edge=0.12, tolerance=1e-3)
     ref = solve(scene, Settings(visibility="rays", **base))

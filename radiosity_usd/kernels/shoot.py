@@ -237,6 +237,167 @@ def shoot(vpos, vnrm, vrho, vrecv,
             mixed[v] = 1
 
 
+#: a recorded row's visibility points per node: its descendants this many levels down
+#: (:func:`vis_points`)
+VIS_DEPTH = 2
+
+#: at most this many visibility points per node (bits of ``row_vis``)
+MAX_VIS = 8
+
+
+@njit
+def vis_points(n, node_child_start, node_child_count, node_children, out):
+    """The nodes whose centroids are node ``n``'s visibility points in a recorded
+    row: its descendants ``VIS_DEPTH`` levels down (a leaf stands for itself; a
+    level that would give more than ``MAX_VIS`` is not taken), in a fixed order.
+    Written to ``out`` (MAX_VIS,); returns the count."""
+    out[0] = n
+    m = 1
+    tmp = np.empty(MAX_VIS, np.int32)
+    for _ in range(VIS_DEPTH):
+        k = 0
+        for i in range(m):
+            c = node_child_count[out[i]]
+            k += c if c > 0 else 1
+        if k > MAX_VIS or k == m:
+            break
+        k = 0
+        for i in range(m):
+            q = out[i]
+            c = node_child_count[q]
+            if c == 0:
+                tmp[k] = q
+                k += 1
+            else:
+                for j in range(c):
+                    tmp[k] = node_children[node_child_start[q] + j]
+                    k += 1
+        for i in range(k):
+            out[i] = tmp[i]
+        m = k
+    return m
+
+
+@pjit
+def row_lengths(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
+                node_children, subs, n_subs, near2, eps_len, out):
+    """``out[v]``: how many nodes vertex v receives from whole in the walk of
+    :func:`shoot` (:func:`_vertex_leaves`; its row's length in :func:`record_rows`);
+    no rays."""
+    for v in prange(vpos.shape[0]):
+        out[v] = 0
+        if not vrecv[v]:
+            continue
+        stack = np.empty(STACK, np.int32)
+        _, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
+                              node_child_count, node_children, vpos[v, 0], vpos[v, 1], vpos[v, 2],
+                              vnrm[v, 0], vnrm[v, 1], vnrm[v, 2], near2, eps_len, stack)
+        out[v] = k
+
+
+@pjit
+def record_rows(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
+                node_children, subs, n_subs, near2, eps_len, b_plane, b_link, b_tris, b_data,
+                row_start, row_node, row_ff, row_vis, rays):
+    """Record a shot of ``subs[:n_subs]`` for :func:`shoot_rows`: the walk of
+    :func:`shoot` (:func:`_vertex_leaves`, on the nodes' area centroids ``node_cen``),
+    and for every node a vertex receives from whole, its unoccluded form factor
+    (``row_ff``) and which of its visibility points (:func:`vis_points`) the vertex
+    sees, one ray each (bit i of ``row_vis``).  Vertex v's row starts at
+    ``row_start[v]`` (:func:`row_lengths`); ``rays[v]``: the rays cast."""
+    for v in prange(vpos.shape[0]):
+        rays[v] = 0
+        if not vrecv[v]:
+            continue
+        work = np.empty((MAX_POLY, 3))
+        poly = np.empty((3, 3))
+        stack = np.empty(STACK, np.int32)
+        pts = np.empty(MAX_VIS, np.int32)
+        px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
+        nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
+        leaves, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
+                                   node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack)
+        j = row_start[v]
+        nr = 0
+        for li in range(k):
+            n = leaves[li]
+            m = vis_points(n, node_child_start, node_child_count, node_children, pts)
+            bits = 0
+            for i in range(m):
+                q = pts[i]
+                cx, cy, cz = node_cen[q, 0], node_cen[q, 1], node_cen[q, 2]
+                dx, dy, dz = px - cx, py - cy, pz - cz
+                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
+                mm = eps_len / dist
+                nr += 1
+                if not bsp_occluded_packed(cx, cy, cz, dx, dy, dz, mm, 1.0 - mm, b_plane, b_link, b_tris, b_data):
+                    bits |= 1 << i
+            row_node[j] = n
+            row_vis[j] = bits
+            row_ff[j] = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work) if bits else 0.0
+            j += 1
+        rays[v] = nr
+
+
+@njit
+def vis_weights(node_start, node_stop, node_area, node_unshot_, node_child_start, node_child_count, node_children,
+                lum, out):
+    """``out[n, i]``: the share of node n's unshot power (luminance) that its
+    visibility point i (:func:`vis_points`) carries, for the nodes
+    [node_start, node_stop); area shares where the node sends nothing."""
+    pts = np.empty(MAX_VIS, np.int32)
+    for n in range(node_start, node_stop):
+        m = vis_points(n, node_child_start, node_child_count, node_children, pts)
+        tot = 0.0
+        tot_a = 0.0
+        for i in range(m):
+            q = pts[i]
+            w = node_area[q] * (lum[0] * node_unshot_[q, 0] + lum[1] * node_unshot_[q, 1]
+                                + lum[2] * node_unshot_[q, 2])
+            out[n, i] = w
+            tot += w
+            tot_a += node_area[q]
+        for i in range(m):
+            if tot > 0.0:
+                out[n, i] /= tot
+            else:
+                out[n, i] = node_area[pts[i]] / tot_a if tot_a > 0.0 else 0.0
+
+
+@pjit
+def shoot_rows(row_start, row_node, row_ff, row_vis, weights, node_unshot_, vrho, vrecv, d_rad, rays, mixed):
+    """A shot repeated from its recorded rows (:func:`record_rows`), no rays: every
+    vertex receives, from every node of its row, the node's form factor times its
+    present unshot radiosity times the share of its unshot power on the visibility
+    points the vertex sees (``weights``, :func:`vis_weights`).  Vertex v's row is
+    ``row_start[v]:row_start[v + 1]``; writes ``d_rad`` (reflectance applied) and zero
+    ``rays`` and ``mixed``."""
+    for v in prange(vrho.shape[0]):
+        a0 = 0.0
+        a1 = 0.0
+        a2 = 0.0
+        if vrecv[v]:
+            for j in range(row_start[v], row_start[v + 1]):
+                n = row_node[j]
+                b = row_vis[j]
+                s = 0.0
+                i = 0
+                while b:
+                    if b & 1:
+                        s += weights[n, i]
+                    b >>= 1
+                    i += 1
+                f = row_ff[j] * s
+                a0 += f * node_unshot_[n, 0]
+                a1 += f * node_unshot_[n, 1]
+                a2 += f * node_unshot_[n, 2]
+        d_rad[v, 0] = vrho[v, 0] * a0
+        d_rad[v, 1] = vrho[v, 1] * a1
+        d_rad[v, 2] = vrho[v, 2] * a2
+        rays[v] = 0
+        mixed[v] = 0
+
+
 @pjit
 def shoot_hemicubes(vpos, vnrm, vrecv,
                     node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children,

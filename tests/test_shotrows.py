@@ -1,0 +1,189 @@
+"""Recorded, repeated shots (solver.ShotRows, kernels/shoot.record_rows and
+shoot_rows) and the whole-light clip of exact penumbrae (solver.CLIP_WHOLE_LIGHTS)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from naive import naive_occluded
+from radiosity_usd import solver
+from radiosity_usd.kernels.shoot import MAX_VIS, record_rows, row_lengths, select_subsources, vis_points, vis_weights
+from radiosity_usd.meshing import LUMINANCE, build_receiver_mesh
+from radiosity_usd.solver import Settings, build_occluders, shoot_progressive, solve
+from test_solver import blocker_room, box_scene
+
+
+def _mesh(scene, max_edge):
+    settings = Settings(max_edge=max_edge).resolved(scene)
+    mesh = build_receiver_mesh(scene, settings.max_edge, crease_angle_deg=settings.crease_angle,
+                               max_subsource_power=settings.max_subsource_power)
+    return mesh, settings
+
+
+def _children(mesh, n):
+    s = mesh.node_child_start[n]
+    return [int(c) for c in mesh.node_children[s:s + mesh.node_child_count[n]]]
+
+
+def _points_py(mesh, n):
+    """vis_points, again: the descendants two levels down (at most MAX_VIS)."""
+    pts = [n]
+    for _ in range(2):
+        nxt = []
+        for q in pts:
+            nxt += _children(mesh, q) or [q]
+        if len(nxt) > MAX_VIS or len(nxt) == len(pts):
+            break
+        pts = nxt
+    return pts
+
+
+def _record_floor(scene, max_edge, sub_edge):
+    """The rows of the floor's (patch 0) cut by edge, as the solver records them."""
+    mesh, settings = _mesh(scene, max_edge)
+    bsp = build_occluders(scene)
+    p = 0
+    subs = np.empty(mesh.node_area.shape[0], np.int32)
+    ones = np.ones((mesh.node_area.shape[0], 3))
+    k = select_subsources(mesh.patch_roots[p], mesh.node_area, mesh.node_edge, ones, mesh.node_child_start,
+                          mesh.node_child_count, mesh.node_children, LUMINANCE, np.inf, sub_edge, subs)
+    V = mesh.n_vertices
+    near2 = settings.near_distance ** 2
+    lens = np.zeros(V, np.int64)
+    args = (mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points, mesh.node_normal,
+            mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count, mesh.node_children,
+            subs, k, near2, settings.ray_epsilon)
+    row_lengths(*args, lens)
+    start = np.zeros(V + 1, np.int64)
+    np.cumsum(lens, out=start[1:])
+    node = np.empty(start[-1], np.int32)
+    ff = np.empty(start[-1])
+    vis = np.empty(start[-1], np.uint8)
+    rays = np.zeros(V, np.int64)
+    record_rows(*args, *bsp.packed(), start, node, ff, vis, rays)
+    return mesh, settings, bsp, subs[:k], start, node, ff, vis, rays
+
+
+def test_recorded_rows_see_what_a_naive_ray_test_sees():
+    scene = blocker_room()
+    # the tilted wall receives the floor's light past the blocker: visible and hidden points
+    mesh, settings, bsp, subs, start, node, ff, vis, rays = _record_floor(scene, 0.25, 0.5)
+    T = bsp.v0.shape[0]
+    verts = np.concatenate([bsp.v0, bsp.v0 + bsp.e1, bsp.v0 + bsp.e2])
+    tris = np.stack([np.arange(T), T + np.arange(T), 2 * T + np.arange(T)], axis=1)
+    eps = settings.ray_epsilon
+    seen = hidden = wrong = 0
+    n_rays = 0
+    for v in range(mesh.n_vertices):
+        p = mesh.vertex_sample[v]
+        for j in range(start[v], start[v + 1]):
+            pts = _points_py(mesh, int(node[j]))
+            for i, q in enumerate(pts):
+                o = mesh.node_centroid[q]
+                d = p - o
+                m = eps / np.linalg.norm(d)
+                blocked = naive_occluded(verts, tris, o, d, m, 1 - m)
+                bit = bool(vis[j] >> i & 1)
+                wrong += bit == blocked
+                seen += bit
+                hidden += not bit
+            n_rays += len(pts)
+            assert (ff[j] > 0) == (vis[j] != 0)
+    assert n_rays == rays.sum()
+    assert seen > 1000 and hidden > 1000
+    assert wrong == 0
+
+
+def test_vis_weights_are_the_power_shares_of_the_visibility_points():
+    mesh, _ = _mesh(blocker_room(), 0.2)
+    rng = np.random.default_rng(3)
+    N = mesh.node_area.shape[0]
+    u = rng.uniform(0.0, 2.0, (N, 3))
+    u[rng.uniform(size=N) < 0.2] = 0.0  # some dark nodes
+    w = np.full((N, MAX_VIS), np.nan)
+    vis_weights(0, N, mesh.node_area, u, mesh.node_child_start, mesh.node_child_count, mesh.node_children,
+                LUMINANCE, w)
+    out = np.empty(MAX_VIS, np.int32)
+    n_split = 0
+    for n in range(N):
+        pts = _points_py(mesh, n)
+        assert vis_points(n, mesh.node_child_start, mesh.node_child_count, mesh.node_children, out) == len(pts)
+        assert list(out[:len(pts)]) == pts
+        power = mesh.node_area[pts] * (u[pts] @ LUMINANCE)
+        share = power / power.sum() if power.sum() > 0 else mesh.node_area[pts] / mesh.node_area[pts].sum()
+        assert np.allclose(w[n, :len(pts)], share, rtol=1e-12, atol=1e-15)
+        n_split += len(pts) > 1
+    assert n_split > N // 4
+
+
+def _without_rows(monkeypatch):
+    monkeypatch.setitem(shoot_progressive.__kwdefaults__, "shot_rows_bytes", 0)
+
+
+@pytest.mark.parametrize("size", [(1.0, 1.0, 1.0), (2.0, 0.7, 1.3)])
+def test_repeated_shots_keep_the_furnace_answer(size):
+    # every patch emits: only without a penumbra treatment are their shots recorded
+    rho, le = 0.5, 1.0
+    sol = solve(box_scene(size, rho, le), Settings(max_edge=0.2, tolerance=1e-5, penumbra="off"))
+    assert sol.stats["repeated_shots"] > 0.5 * sol.stats["shots"]
+    b = sol.radiosity[sol.mesh.vertex_receiver]
+    assert np.max(np.abs(b / (math.pi * le / (1 - rho)) - 1)) < 5e-3
+
+
+def _l1(a, b, mesh):
+    va = np.zeros(mesh.n_vertices)
+    np.add.at(va, mesh.element_vertices.ravel(), np.repeat(mesh.element_area / 3, 3))
+    la, lb = a @ LUMINANCE, b @ LUMINANCE
+    return np.sum(va * np.abs(la - lb)) / np.sum(va * lb), np.sum(va * (la - lb)) / np.sum(va * lb)
+
+
+def test_repeated_shots_are_as_accurate_as_casting_every_shot(monkeypatch):
+    # against a bake whose subsources are the elements: the recorded shots' visibility on
+    # four points per subsource is no worse than one ray from its power centroid
+    scene = blocker_room()
+    fast = solve(scene, Settings(max_edge=0.1, max_subsource_edge=0.4, tolerance=1e-5))
+    ref = None
+    with monkeypatch.context() as m:
+        _without_rows(m)
+        slow = solve(scene, Settings(max_edge=0.1, max_subsource_edge=0.4, tolerance=1e-5))
+        ref = solve(scene, Settings(max_edge=0.1, max_subsource_edge=0.05, tolerance=1e-5))
+    assert slow.stats["repeated_shots"] == 0 < fast.stats["repeated_shots"]
+    assert np.array_equal(fast.mesh.vertex_sample, ref.mesh.vertex_sample)
+    e_fast, s_fast = _l1(fast.radiosity, ref.radiosity, ref.mesh)
+    e_slow, s_slow = _l1(slow.radiosity, ref.radiosity, ref.mesh)
+    # measured: L1 2.00e-4 against 2.05e-4, signed -3.9e-5 both; 7.6e-6 between them
+    assert e_fast < 1.1 * e_slow
+    assert abs(s_fast) < 1.1 * abs(s_slow)
+    assert _l1(fast.radiosity, slow.radiosity, ref.mesh)[0] < 1e-4
+
+
+def test_recorded_rows_stay_within_their_budget(monkeypatch):
+    scene = blocker_room()
+    full = solve(scene, Settings(max_edge=0.1, tolerance=1e-4))
+    peak = full.stats["shot_rows_peak_bytes"]
+    assert peak > 0
+    monkeypatch.setitem(shoot_progressive.__kwdefaults__, "shot_rows_bytes", peak // 3)
+    part = solve(scene, Settings(max_edge=0.1, tolerance=1e-4))
+    assert 0 < part.stats["shot_rows_peak_bytes"] <= peak // 3
+    assert part.stats["repeated_shots"] < full.stats["repeated_shots"]
+    assert _l1(part.radiosity, full.radiosity, full.mesh)[0] < 3e-3
+
+
+def test_a_uniform_light_clipped_whole_gives_the_subsources_answer(monkeypatch):
+    # the light's shot only: the exact penumbra clip of the whole light against the clip of
+    # each of its subsources (those that would bring least keep a ray: penumbra_tolerance)
+    scene = blocker_room()
+    settings = Settings(max_edge=0.05, max_subsource_edge=0.1, max_shots=1)
+    whole = solve(scene, settings)
+    monkeypatch.setattr(solver, "CLIP_WHOLE_LIGHTS", False)
+    pieces = solve(scene, settings)
+    assert whole.stats["penumbra_vertex_shots"] == pieces.stats["penumbra_vertex_shots"] > 100
+    assert whole.stats["penumbra_clips"] < 0.5 * pieces.stats["penumbra_clips"]
+    # here no piece is dim enough to keep a ray: both are exact (measured 1e-16 apart)
+    err, _ = _l1(whole.radiosity, pieces.radiosity, whole.mesh)
+    assert err < 1e-9
+    lw, lp = whole.radiosity @ LUMINANCE, pieces.radiosity @ LUMINANCE
+    assert np.max(np.abs(lw - lp)) < 1e-9 * lp.max()
