@@ -155,7 +155,9 @@ def _child(scene_path: str, out_path: str, overrides: dict) -> int:
          output_bytes=os.path.getsize(out_path), kernel_s=shot_log["kernel_s"],
          penumbra_vertex_shots=s.get("penumbra_vertex_shots"), two_level=bool(s.get("two_level", False)),
          coarse_vertices=s.get("coarse_vertices"), direct_shots=s.get("direct_shots"),
-         time_direct_s=s.get("time_direct_s"), time_coarse_s=s.get("time_coarse_s"))
+         time_direct_s=s.get("time_direct_s"), time_coarse_s=s.get("time_coarse_s"),
+         repeated_shots=s.get("repeated_shots"), recorded_shots=s.get("recorded_shots"),
+         shot_rows_peak_bytes=s.get("shot_rows_peak_bytes"), penumbra_clips=s.get("penumbra_clips"))
     return 0
 
 
@@ -248,7 +250,8 @@ def summarize(events: list[dict], *, killed: bool, wall: float, max_seconds: flo
         elif e["event"] == "done":
             for k in ("shots", "rays", "residual", "converged", "vertices", "elements", "output_bytes", "kernel_s"):
                 row[k] = e[k]
-            for k in ("two_level", "coarse_vertices", "direct_shots", "time_direct_s", "time_coarse_s"):
+            for k in ("two_level", "coarse_vertices", "direct_shots", "time_direct_s", "time_coarse_s",
+                      "repeated_shots", "recorded_shots", "shot_rows_peak_bytes", "penumbra_clips"):
                 if e.get(k) is not None:
                     row[k] = e[k]
             row["time_total_s"] = round(e["time_total_s"], 3)

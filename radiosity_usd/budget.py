@@ -139,6 +139,13 @@ class TimeModel:
     this many unrecorded shots of the same patch."""
     row_pair_s: float = 2.0e-8
     """A repeated shot's product, per (vertex, subsource) pair of its patch."""
+    first_ray_share: float = 0.25
+    """The reflectors' first and recorded shots cost this share of ``ray_s`` per ray:
+    most are small patches whose rays are short (fitted on the scale room's coarse mesh:
+    about 4 ms a first shot, 8.6 ms a recording, at 5,271 vertices; docs/scale.md)."""
+    reshoot_share: float = 0.5
+    """Share of the reflecting patches that shoot more than once (the scale room: 465
+    of 929 that shot, docs/scale.md)."""
     patch_share: float = 1.0 / 6.0
     """Effective share of the reflecting patches one shot's power is drawn from
     (:func:`estimate_shots`)."""
@@ -238,23 +245,34 @@ def shot_subsources(scene, settings, model: "TimeModel | None" = None):
     return n_emit, k_emit, n_refl, k_refl
 
 
-def reflector_seconds(n_shots: int, n_patches: int, vertices: float, k: float, ray: float, loop_s: float,
-                      model: TimeModel) -> float:
-    """Seconds of ``n_shots`` reflector shots at ``vertices`` receivers, ``k`` subsources
-    each, with the recorded and repeated shots of solver.ShotRows: every patch's
-    first shot casts its rays, its second is recorded (``record_factor`` shots), the
-    rest are sparse products (``row_pair_s`` per pair); at most ``n_patches`` of each
-    of the first two kinds.  ``loop_s``: the Python loop around every shot."""
+def reflector_seconds(n_shots: int, n_patches: int, vertices: float, k_first: float, k_rep: float, ray: float,
+                      loop_s: float, model: TimeModel) -> float:
+    """Seconds of ``n_shots`` reflector shots at ``vertices`` receivers with the
+    recorded and repeated shots of solver.ShotRows: every patch's first shot casts
+    its rays (``k_first`` subsources, the typical patch's), the second shot of
+    ``reshoot_share`` of them is recorded (``record_factor`` shots), the rest repeat
+    recordings (``row_pair_s`` per pair, ``k_rep`` subsources: the patches that
+    shoot most are the large ones).  ``loop_s``: the Python loop around every shot."""
     from .solver import RECORD_AFTER, SHOT_ROWS_BYTES
 
-    pairs = model.rays_per_pair * vertices * k
-    if SHOT_ROWS_BYTES <= 0 or 13 * pairs > SHOT_ROWS_BYTES:
-        return n_shots * (pairs * ray + loop_s)
+    pairs_first = model.rays_per_pair * vertices * k_first
+    pairs_rep = model.rays_per_pair * vertices * k_rep
+    if SHOT_ROWS_BYTES <= 0 or 13 * pairs_rep > SHOT_ROWS_BYTES:
+        return n_shots * (pairs_rep * ray + loop_s)
     plain = min(n_shots, RECORD_AFTER * n_patches)
-    recorded = min(n_shots - plain, n_patches)
+    recorded = min(n_shots - plain, int(model.reshoot_share * n_patches))
     repeated = n_shots - plain - recorded
-    return (plain * pairs * ray + recorded * model.record_factor * pairs * ray
-            + repeated * pairs * model.row_pair_s + n_shots * loop_s)
+    return ((plain + recorded * model.record_factor) * pairs_first * ray * model.first_ray_share
+            + repeated * pairs_rep * model.row_pair_s
+            + n_shots * loop_s)
+
+
+def typical_subsources(scene, settings) -> float:
+    """Subsources of the typical (median) reflecting patch (:func:`subsources_per_patch`)."""
+    k = subsources_per_patch(scene, float(settings.max_subsource_edge))
+    rho = scene.face_reflectance @ LUMINANCE
+    refl = ((scene.face_emission @ LUMINANCE) <= 0) & (rho > 0)
+    return float(np.median(k[refl])) if np.any(refl) else 0.0
 
 
 def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
@@ -295,8 +313,8 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
     n_emit, k_emit, _, k_refl = shot_subsources(scene, settings, model)
     n_emit = min(n_emit, n_shots)
     shoot_s = (model.rays_per_pair * vertices * k_emit * ray + n_emit * model.shot_element_s * elements
-               + reflector_seconds(n_shots - n_emit, shots["patches"], vertices, k_refl, ray,
-                                   model.shot_element_s * elements, model))
+               + reflector_seconds(n_shots - n_emit, shots["patches"], vertices, typical_subsources(scene, settings),
+                                   k_refl, ray, model.shot_element_s * elements, model))
     mesh_elements = elements
     extra = {}
     if two_level(settings):
@@ -312,7 +330,8 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
         _, _, _, k_refl = shot_subsources(scene, coarse, model)
         n_emit = min(n_emit, n_shots)
         direct_s = model.rays_per_pair * vertices * k_emit * ray + n_emit * model.shot_element_s * elements
-        coarse_s = reflector_seconds(n_shots - n_emit, shots["patches"], vertices_c, k_refl, ray,
+        coarse_s = reflector_seconds(n_shots - n_emit, shots["patches"], vertices_c,
+                                     typical_subsources(scene, coarse), k_refl, ray,
                                      model.shot_element_s * elements_c, model)
         coarse_shot = coarse_s / max(n_shots - n_emit, 1)
         shoot_s = direct_s + coarse_s

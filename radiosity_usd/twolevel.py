@@ -177,7 +177,7 @@ def solve_two_level(scene: Scene, settings, *, progress=None, observer=None):
         raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
     stats = dict(st2)
     for key in ("rays", "subsources", "time_receive_s", "time_penumbra_s", "penumbra_vertex_shots",
-                "penumbra_clips", "penumbra_clip_fallbacks"):
+                "penumbra_clips", "penumbra_clip_fallbacks", "rays_recorded", "repeated_shots", "recorded_shots"):
         stats[key] = st1.get(key, 0) + st2.get(key, 0)
     stats.update(
         shots=st1["shots"] + st2["shots"],

@@ -96,13 +96,14 @@ def test_time_terms_add_up_and_max_shots_caps(thesis, monkeypatch):
     ray = m.ray_s * (est["occluder_triangles"] / 1000) ** m.ray_exponent
     loop = m.shot_element_s * est["elements"]
     shot = m.rays_per_pair * est["vertices"] * k_refl * ray
+    first_shot = m.rays_per_pair * est["vertices"] * budget.typical_subsources(thesis, s) * ray * m.first_ray_share
     n_refl = est["shots"] - n_emit
     patches = budget.estimate_shots(thesis, s)["patches"]
     first = min(n_refl, patches)
-    recorded = min(n_refl - first, patches)
+    recorded = min(n_refl - first, int(m.reshoot_share * patches))
     assert 0 < recorded and first + recorded < n_refl
     lights = m.rays_per_pair * est["vertices"] * k_emit * ray
-    assert est["shoot_s"] == pytest.approx(lights + (first + m.record_factor * recorded) * shot
+    assert est["shoot_s"] == pytest.approx(lights + (first + m.record_factor * recorded) * first_shot
                                            + (n_refl - first - recorded) * shot * m.row_pair_s / ray
                                            + est["shots"] * loop, rel=1e-3)  # vertices rounded
     # without recorded shots every reflector shot casts its rays
