@@ -4,18 +4,21 @@
         [--coarse 0.03,0.06] [--points 200000] [--json out.json]
 
 The reference is a one-level bake of the output mesh (``--max-edge``) with
-subsources half the default edge (2 x max edge) and power-centred rays.  Every
+subsources half the default edge (2 x max edge), power-centred rays and every
+shot's rays cast anew (no recorded shots, solver.ShotRows).  Every
 bake is compared with it at ``--points`` surface points, drawn area-weighted on
 the reference's receiving elements (front sides), where each bake's vertex
 luminance is interpolated linearly on its own mesh: L1 and signed error as a
 share of the reference's integral.  Rows:
 
-* ``one-level`` on the output mesh with the default subsources, rays from the
-  power centroid (default) and from the area centroid (the code before);
+* ``one-level`` on the output mesh with the default subsources: as a bake does
+  (recorded shots), every shot cast anew, and rays from the area centroid (the
+  code before both);
 * ``one-level coarse``: the default bake of each coarse edge;
 * ``two-level``: ``solve`` with ``indirect_max_edge`` = each coarse edge (its
   output mesh has the same max edge as the reference's; the nested refinement
-  puts its points elsewhere, hence the comparison at surface points).
+  puts its points elsewhere, hence the comparison at surface points), with and
+  without recorded shots.
 
 Seconds are wall seconds of meshing and shooting in the same run (BSP and
 reading excluded); compare them as ratios.  Prints JSON.
@@ -36,6 +39,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 from exact_penumbra import interpolate_on_triangles  # noqa: E402 (tests/: independent helper)
+from radiosity_usd import solver  # noqa: E402
 from radiosity_usd.io.usd_reader import read_stage  # noqa: E402
 from radiosity_usd.meshing import LUMINANCE, build_receiver_mesh  # noqa: E402
 from radiosity_usd.solver import Settings, build_occluders, occluder_faces, shoot_progressive, solve  # noqa: E402
@@ -94,15 +98,16 @@ def main(argv=None) -> int:
     bsp = build_occluders(scene)
     faces = occluder_faces(scene)
 
-    def one_level(h, origin="power", **kw):
+    def one_level(h, origin="power", rows=None, **kw):
         s = Settings(max_edge=h, indirect_max_edge=h, **kw).resolved(scene)
         t = time.perf_counter()
         mesh = build_receiver_mesh(scene, h, crease_angle_deg=s.crease_angle, max_subsource_power=s.max_subsource_power)
         apply_textures(scene, mesh)
-        b, st = shoot_progressive(mesh, bsp, s, occluder_face=faces, ray_origin=origin)
+        b, st = shoot_progressive(mesh, bsp, s, occluder_face=faces, ray_origin=origin, shot_rows_bytes=rows)
         return mesh, b, st, time.perf_counter() - t
 
-    mesh, ref, st, t = one_level(hf, max_subsource_edge=2 * hf)
+    # every shot of the reference casts its rays (no recorded shots)
+    mesh, ref, st, t = one_level(hf, rows=0, max_subsource_edge=2 * hf)
     ref_tris = front_triangles(mesh, ref)
     sface, sx = sample_points(ref_tris[0], ref_tris[1], args.points)
     rv = values_at(ref_tris, sface, sx)
@@ -116,18 +121,26 @@ def main(argv=None) -> int:
                          l1_percent=round(100 * float(np.abs(got - rv).sum()) / total, 4),
                          signed_percent=round(100 * float((got - rv).sum()) / total, 4), **extra))
 
-    for origin, what in (("power", "power centroid"), ("centroid", "area centroid")):
-        row(f"one-level, rays from the {what}", *one_level(hf, origin), max_edge=hf)
+    row("one-level, rays from the power centroid", *one_level(hf), max_edge=hf)
     t_one = rows[1]["seconds"]
+    row("one-level, every shot cast anew", *one_level(hf, rows=0), max_edge=hf)
+    row("one-level, rays from the area centroid, every shot cast anew", *one_level(hf, "centroid", rows=0),
+        max_edge=hf)
     for hc in coarse_edges:
         row(f"one-level coarse {hc} m (a default bake of that edge)", *one_level(hc), max_edge=hc)
-        t0 = time.perf_counter()
-        sol = solve(scene, Settings(max_edge=hf, indirect_max_edge=hc))
-        t = time.perf_counter() - t0 - sol.stats["time_bsp_s"]
-        row(f"two-level, indirect {hc} m", sol.mesh, sol.radiosity, sol.stats, t, max_edge=hf,
-            coarse_vertices=sol.stats["coarse_vertices"], direct_shots=sol.stats["direct_shots"],
-            seconds_direct=round(sol.stats["time_direct_s"], 2), seconds_coarse=round(sol.stats["time_coarse_s"], 2),
-            speedup_vs_one_level=round(t_one / t, 2))
+        for cast, name in ((False, ""), (True, ", every shot cast anew")):
+            saved = solver.SHOT_ROWS_BYTES
+            solver.SHOT_ROWS_BYTES = 0 if cast else saved
+            try:
+                t0 = time.perf_counter()
+                sol = solve(scene, Settings(max_edge=hf, indirect_max_edge=hc))
+            finally:
+                solver.SHOT_ROWS_BYTES = saved
+            t = time.perf_counter() - t0 - sol.stats["time_bsp_s"]
+            row(f"two-level, indirect {hc} m{name}", sol.mesh, sol.radiosity, sol.stats, t, max_edge=hf,
+                coarse_vertices=sol.stats["coarse_vertices"], direct_shots=sol.stats["direct_shots"],
+                seconds_direct=round(sol.stats["time_direct_s"], 2),
+                seconds_coarse=round(sol.stats["time_coarse_s"], 2), speedup_vs_one_level=round(t_one / t, 2))
     report = dict(scene=args.scene, max_edge=hf, coarse=coarse_edges, points=args.points, rows=rows)
     text = json.dumps(report, indent=1)
     print(text)

@@ -446,7 +446,7 @@ def stage_stats(mesh: ReceiverMesh, bsp: BSPTree, t0: float, t_mesh: float, t_bs
 def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, progress=None,
                       occluder_face=None, observer=None, unshot=None, emitted=None, schedule=None,
                       gathered=None, first_shot=0, ray_origin="power", min_subsources=1,
-                      shot_rows_bytes=SHOT_ROWS_BYTES):
+                      shot_rows_bytes=None):
     """The shooting loop on a ready mesh and BSP tree; returns (radiosity, stats).
 
     ``occluder_face (T,) int32``: scene face of each BSP triangle, needed by the
@@ -469,7 +469,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
       (by power: none carries more than its share).
 
     ``shot_rows_bytes``: memory for the recorded shots of patches that shoot
-    again (:class:`ShotRows`); 0 casts every shot's rays anew.
+    again (:class:`ShotRows`; default ``SHOT_ROWS_BYTES``); 0 casts every shot's rays anew.
 
     ``ray_origin``: where a subsource's visibility ray starts, ``"power"`` (default)
     the centroid of its unshot power (:func:`node_ray_origins`), ``"centroid"`` its
@@ -554,6 +554,8 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     residual = 1.0
     t_vis = 0.0
     t_penumbra = 0.0
+    if shot_rows_bytes is None:
+        shot_rows_bytes = SHOT_ROWS_BYTES
     cache = ShotRows(shot_rows_bytes) if shot_rows_bytes > 0 else None
     patch_shots = np.zeros(len(patch_start), np.int64)
     row_len = np.zeros(V, np.int64) if cache is not None else None

@@ -26,12 +26,12 @@ from radiosity_usd.kernels.hemicube import (
 from radiosity_usd.kernels.shoot import pretest_and_rays
 from radiosity_usd.meshing import build_receiver_mesh
 from radiosity_usd.scene import scene_from_polygons
+from radiosity_usd import solver
 from radiosity_usd.solver import (
     HEMICUBE_INVISIBLE_RADIUS,
     Settings,
     build_occluders,
     occluder_faces,
-    shoot_progressive,
     solve,
     vertex_faces,
     visibility_cost,
@@ -239,7 +239,7 @@ def _max_rel(a, b):
 @pytest.mark.parametrize("R", [16, 64])
 def test_modes_give_identical_radiosity(R, monkeypatch):
     # every shot cast anew: a recorded shot (solver.ShotRows) sees from other points
-    monkeypatch.setitem(shoot_progressive.__kwdefaults__, "shot_rows_bytes", 0)
+    monkeypatch.setattr(solver, "SHOT_ROWS_BYTES", 0)
     scene = _room_with_blocker()
     base = dict(max_edge=0.12, tolerance=1e-3)
     ref = solve(scene, Settings(visibility="rays", **base))

@@ -12,7 +12,7 @@ from naive import naive_occluded
 from radiosity_usd import solver
 from radiosity_usd.kernels.shoot import MAX_VIS, record_rows, row_lengths, select_subsources, vis_points, vis_weights
 from radiosity_usd.meshing import LUMINANCE, build_receiver_mesh
-from radiosity_usd.solver import Settings, build_occluders, shoot_progressive, solve
+from radiosity_usd.solver import Settings, build_occluders, solve
 from test_solver import blocker_room, box_scene
 
 
@@ -120,7 +120,7 @@ def test_vis_weights_are_the_power_shares_of_the_visibility_points():
 
 
 def _without_rows(monkeypatch):
-    monkeypatch.setitem(shoot_progressive.__kwdefaults__, "shot_rows_bytes", 0)
+    monkeypatch.setattr(solver, "SHOT_ROWS_BYTES", 0)
 
 
 @pytest.mark.parametrize("size", [(1.0, 1.0, 1.0), (2.0, 0.7, 1.3)])
@@ -165,7 +165,7 @@ def test_recorded_rows_stay_within_their_budget(monkeypatch):
     full = solve(scene, Settings(max_edge=0.1, tolerance=1e-4))
     peak = full.stats["shot_rows_peak_bytes"]
     assert peak > 0
-    monkeypatch.setitem(shoot_progressive.__kwdefaults__, "shot_rows_bytes", peak // 3)
+    monkeypatch.setattr(solver, "SHOT_ROWS_BYTES", peak // 3)
     part = solve(scene, Settings(max_edge=0.1, tolerance=1e-4))
     assert 0 < part.stats["shot_rows_peak_bytes"] <= peak // 3
     assert part.stats["repeated_shots"] < full.stats["repeated_shots"]
