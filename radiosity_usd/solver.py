@@ -222,7 +222,9 @@ class ShotRows:
     A recording is of the patch's cut by edge and shape alone (every node, dark or
     not) and serves every shot whose subsources are nodes of it: all shots but
     those whose power cut a node further (``max_subsource_power``).
-    At most ``budget`` bytes are kept; patches that do not fit shoot as before.
+    At most ``budget`` bytes are kept (and while recording, at most twice that);
+    patches that do not fit shoot as before.  The memory estimate (budget.py) does
+    not count them.
     """
 
     def __init__(self, budget: int):
@@ -232,6 +234,8 @@ class ShotRows:
         self.rows: dict[int, tuple] = {}
         self.repeated = 0
         self.recorded = 0
+        self.rays = 0
+        self._geo = self._ones = self._len = None
 
     def lookup(self, p: int, subs: np.ndarray):
         """The rows of patch ``p`` if they serve a shot cut into ``subs`` (every one a
@@ -245,8 +249,37 @@ class ShotRows:
         self.used -= sum(a.nbytes for a in self.rows.pop(p))
         return None
 
-    def fits(self, n_entries: int, n_vertices: int) -> bool:
-        return self.used + 13 * n_entries + 8 * (n_vertices + 1) <= self.budget
+    def record(self, p: int, mesh: ReceiverMesh, subs: np.ndarray, settings: Settings, near2: float, packed,
+               rays: np.ndarray):
+        """Record patch ``p``'s cut by edge and shape (:func:`record_rows`, the rays
+        cast into ``rays``) and return its rows; None, and nothing cast, when that cut
+        does not hold ``subs`` or its rows do not fit."""
+        if self._geo is None:
+            self._geo = np.empty(max(1, mesh.node_area.shape[0]), np.int32)
+            self._ones = np.ones((mesh.node_area.shape[0], 3))
+            self._len = np.zeros(mesh.n_vertices, np.int64)
+        kg = select_subsources(mesh.patch_roots[p], mesh.node_area, mesh.node_edge, self._ones,
+                               mesh.node_child_start, mesh.node_child_count, mesh.node_children,
+                               LUMINANCE, np.inf, settings.max_subsource_edge, self._geo)
+        geo = self._geo[:kg]
+        if not np.isin(subs, geo).all():
+            return None
+        walk = (mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points, mesh.node_normal,
+                mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count,
+                mesh.node_children, geo, kg, near2, settings.ray_epsilon)
+        row_lengths(*walk, self._len)
+        V = mesh.n_vertices
+        # the recording's full-size rows must fit beside those kept (at most twice
+        # the budget together with its kept copy)
+        if self.used + 13 * int(self._len.sum()) + 8 * (V + 1) > self.budget:
+            return None
+        start = np.zeros(V + 1, np.int64)
+        np.cumsum(self._len, out=start[1:])
+        n = int(start[-1])
+        node, ff, vis = np.empty(n, np.int32), np.empty(n), np.empty(n, np.uint8)
+        record_rows(*walk, *packed, start, node, ff, vis, rays)
+        self.rays += int(rays.sum())
+        return self.store(p, start, node, ff, vis, geo)
 
     def store(self, p: int, start: np.ndarray, node: np.ndarray, ff: np.ndarray, vis: np.ndarray,
               subs: np.ndarray):
@@ -558,11 +591,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
         shot_rows_bytes = SHOT_ROWS_BYTES
     cache = ShotRows(shot_rows_bytes) if shot_rows_bytes > 0 else None
     patch_shots = np.zeros(len(patch_start), np.int64)
-    row_len = np.zeros(V, np.int64) if cache is not None else None
     vis_w = np.zeros((mesh.node_area.shape[0], MAX_VIS)) if cache is not None else None
-    ones_n = np.ones((mesh.node_area.shape[0], 3)) if cache is not None else None
-    geo_subs = np.empty_like(subs) if cache is not None else None
-    recorded_rays = 0
     while True:
         patch_power = np.add.reduceat(elem_power, patch_start) if patch_start.size else np.zeros(0)
         residual = float(patch_power.sum()) / emitted
@@ -642,31 +671,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
             if cache is not None and not (settings.penumbra != "off" and lights[p]):
                 rows = cache.lookup(p, subs[:k])
                 if rows is None and patch_shots[p] >= RECORD_AFTER:
-                    # the cut by edge and shape alone (dark nodes too)
-                    kg = select_subsources(
-                        mesh.patch_roots[p], mesh.node_area, mesh.node_edge, ones_n,
-                        mesh.node_child_start, mesh.node_child_count, mesh.node_children,
-                        lum, np.inf, settings.max_subsource_edge, geo_subs,
-                    )
-                    geo = geo_subs[:kg]
-                if rows is None and patch_shots[p] >= RECORD_AFTER and np.isin(subs[:k], geo).all():
-                    row_lengths(vpos, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points, mesh.node_normal,
-                                mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count,
-                                mesh.node_children, geo, kg, near2, settings.ray_epsilon, row_len)
-                    if cache.fits(int(row_len.sum()), V):
-                        start = np.zeros(V + 1, np.int64)
-                        np.cumsum(row_len, out=start[1:])
-                        n_entries = int(start[-1])
-                        row_node = np.empty(n_entries, np.int32)
-                        row_ff = np.empty(n_entries)
-                        row_vis = np.empty(n_entries, np.uint8)
-                        record_rows(vpos, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points,
-                                    mesh.node_normal, mesh.node_centroid, mesh.node_area, mesh.node_child_start,
-                                    mesh.node_child_count, mesh.node_children, geo, kg, near2,
-                                    settings.ray_epsilon, *packed, start, row_node, row_ff, row_vis, rays)
-                        recorded_rays += int(rays.sum())
-                        rows = cache.store(p, start, row_node, row_ff, row_vis, geo)
-                        del row_node, row_ff, row_vis
+                    rows = cache.record(p, mesh, subs[:k], settings, near2, packed, rays)
             if rows is not None:
                 vis_weights(ns, ne, mesh.node_area, node_u, mesh.node_child_start, mesh.node_child_count,
                             mesh.node_children, lum, vis_w)
@@ -744,6 +749,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
         unshot += pending
     if not np.all(np.isfinite(received)) or np.any(received < 0):
         raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
+    recorded_rays = cache.rays if cache is not None else 0
     stats.update(shots=shots, rays=total_rays + recorded_rays, subsources=total_subs, residual=residual,
                  time_receive_s=t_vis, time_penumbra_s=t_penumbra, penumbra_vertex_shots=n_penumbra,
                  penumbra_clips=int(clips.sum()), penumbra_clip_fallbacks=int(clip_fallbacks.sum()),
