@@ -208,11 +208,14 @@ def test_pretest_at_the_border_of_a_hemicube_face(R, axis):
 
 
 @pytest.mark.slow
-def test_thesis_room_modes_agree_shot_by_shot():
+def test_thesis_room_modes_agree_shot_by_shot(monkeypatch):
     """The first shots of the thesis room (issue 3's scene: lights, then wall
     and furniture patches as shooters) give bit-identical radiosity with and
     without the pre-test, and the pre-test decides most pairs."""
     from radiosity_usd.io import rooms
+
+    # every shot cast anew: a recorded shot (solver.ShotRows) sees from other points
+    monkeypatch.setattr(solver, "SHOT_ROWS_BYTES", 0)
 
     scene = read_stage(SAMPLES / "thesis_room.usda")
     base = dict(max_edge=rooms.THESIS_ROOM_MAX_EDGE, max_shots=12)
