@@ -310,14 +310,16 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
     ray = model.ray_s * (max(T, 1.0) / 1000.0) ** model.ray_exponent
     rays_per_shot = model.rays_per_pair * vertices * k
     per_shot = rays_per_shot * ray + model.shot_element_s * elements
-    n_emit, k_emit, _, k_refl = shot_subsources(scene, settings, model)
-    n_emit = min(n_emit, n_shots)
-    shoot_s = (model.rays_per_pair * vertices * k_emit * ray + n_emit * model.shot_element_s * elements
-               + reflector_seconds(n_shots - n_emit, shots["patches"], vertices, typical_subsources(scene, settings),
-                                   k_refl, ray, model.shot_element_s * elements, model))
     mesh_elements = elements
     extra = {}
-    if two_level(settings):
+    if not two_level(settings):
+        n_emit, k_emit, _, k_refl = shot_subsources(scene, settings, model)
+        n_emit = min(n_emit, n_shots)
+        shoot_s = (model.rays_per_pair * vertices * k_emit * ray + n_emit * model.shot_element_s * elements
+                   + reflector_seconds(n_shots - n_emit, shots["patches"], vertices,
+                                       typical_subsources(scene, settings), k_refl, ray,
+                                       model.shot_element_s * elements, model))
+    else:
         coarse = replace(settings, max_edge=settings.indirect_max_edge,
                          max_subsource_edge=coarse_subsource_edge(settings))
         hc = face_max_edges(scene, coarse.max_edge, max_subsource_power=settings.max_subsource_power,

@@ -325,12 +325,9 @@ def record_rows(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
             bits = 0
             for i in range(m):
                 q = pts[i]
-                cx, cy, cz = node_cen[q, 0], node_cen[q, 1], node_cen[q, 2]
-                dx, dy, dz = px - cx, py - cy, pz - cz
-                dist = math.sqrt(dx * dx + dy * dy + dz * dz)
-                mm = eps_len / dist
                 nr += 1
-                if not bsp_occluded_packed(cx, cy, cz, dx, dy, dz, mm, 1.0 - mm, b_plane, b_link, b_tris, b_data):
+                if _segment_visible(node_cen[q, 0], node_cen[q, 1], node_cen[q, 2], px, py, pz, eps_len,
+                                    b_plane, b_link, b_tris, b_data):
                     bits |= 1 << i
             row_node[j] = n
             row_vis[j] = bits
