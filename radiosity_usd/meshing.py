@@ -391,30 +391,49 @@ def _refine(points, local, tris, tri_face, h_face):
 
 
 def _preorder(node_parent: np.ndarray, node_face: np.ndarray):
-    """Depth-first pre-order of the forest, roots sorted by face (stable)."""
+    """Depth-first pre-order of the forest, roots sorted by face (stable), children
+    in increasing id: ``(pre, counts, starts, child_sorted, size)`` with ``pre`` the
+    nodes in that order, the children of node n at
+    ``child_sorted[starts[n]:starts[n] + counts[n]]`` and ``size`` the nodes in
+    every subtree (forest ids).  Vectorised one tree level at a time: subtree
+    sizes bottom-up, then every node's place top-down (its parent's place, plus
+    one, plus the sizes of the siblings before it)."""
     N = node_parent.shape[0]
     is_child = node_parent >= 0
     child_ids = np.nonzero(is_child)[0]
     order = np.argsort(node_parent[child_ids], kind="stable")
     child_sorted = child_ids[order]
     counts = np.bincount(node_parent[child_ids], minlength=N)
-    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int64)
     roots = np.nonzero(~is_child)[0]
     roots = roots[np.argsort(node_face[roots], kind="stable")]
+    # the levels: each the children of the one before, grouped by parent in its order
+    levels = [roots]
+    while True:
+        cur = levels[-1]
+        c = counts[cur]
+        total = int(c.sum())
+        if total == 0:
+            break
+        first = np.repeat(starts[cur] - (np.cumsum(c) - c), c) + np.arange(total)
+        levels.append(child_sorted[first])
+    if sum(lv.size for lv in levels) != N:
+        raise SolverError("the bisection forest has a cycle")  # pragma: no cover
+    size = np.ones(N, np.int64)
+    for lv in levels[:0:-1]:
+        size += np.bincount(node_parent[lv], weights=size[lv], minlength=N).astype(np.int64)
+    place = np.empty(N, np.int64)
+    place[roots] = np.cumsum(size[roots]) - size[roots]
+    for lv in levels[1:]:
+        par = node_parent[lv]
+        # a level lists siblings together, in increasing id: sizes of those before
+        before = np.cumsum(size[lv]) - size[lv]
+        group_first = np.r_[True, par[1:] != par[:-1]]
+        base = np.maximum.accumulate(np.where(group_first, before, 0))
+        place[lv] = place[par] + 1 + before - base
     pre = np.empty(N, np.int64)
-    k = 0
-    stack = list(roots[::-1])
-    cs = starts.tolist()
-    cc = counts.tolist()
-    ch = child_sorted.tolist()
-    while stack:
-        n = stack.pop()
-        pre[k] = n
-        k += 1
-        c0, c1 = cs[n], cs[n] + cc[n]
-        for j in range(c1 - 1, c0 - 1, -1):
-            stack.append(ch[j])
-    return pre, counts, starts, child_sorted
+    pre[place] = np.arange(N)
+    return pre, counts, starts, child_sorted, size
 
 
 def build_receiver_mesh(
@@ -481,7 +500,7 @@ def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> R
     F = scene.n_faces
     pts, loc, parents = fo.pts, fo.loc, fo.parents
     node_tri, node_parent, node_face = fo.node_tri, fo.node_parent, fo.node_face
-    pre, counts, starts, child_sorted = _preorder(node_parent, node_face)
+    pre, counts, starts, child_sorted, forest_size = _preorder(node_parent, node_face)
     N = pre.shape[0]
     new_id = np.empty(N, np.int64)
     new_id[pre] = np.arange(N)
@@ -489,23 +508,14 @@ def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> R
     face = node_face[pre]
     child_count = counts[pre]
     # children, in pre-order numbering, grouped by parent in pre-order
-    child_lists = [new_id[child_sorted[starts[o] : starts[o] + counts[o]]] for o in pre]
     child_start = np.zeros(N, np.int64)
     if N:
         child_start[1:] = np.cumsum(child_count)[:-1]
-    children = np.concatenate(child_lists) if N else np.zeros(0, np.int64)
+    children = new_id[child_sorted[np.repeat(starts[pre] - child_start, child_count)
+                                   + np.arange(int(child_count.sum()))]]
     is_leaf = child_count == 0
     leaf_rank = np.cumsum(is_leaf) - is_leaf  # leaves before each node in pre-order
-    # subtree sizes in pre-order: process in reverse
-    size = np.ones(N, np.int64)
-    parent_new = np.where(node_parent[pre] >= 0, new_id[np.maximum(node_parent[pre], 0)], -1)
-    sz = size.tolist()
-    pn = parent_new.tolist()
-    for n in range(N - 1, -1, -1):
-        p = pn[n]
-        if p >= 0:
-            sz[p] += sz[n]
-    size = np.array(sz, np.int64) if N else size
+    size = forest_size[pre]  # subtree sizes in pre-order
     leaf_cum = np.concatenate([[0], np.cumsum(is_leaf)])
     leaf_start = leaf_rank
     leaf_stop = leaf_cum[np.arange(N) + size]
