@@ -130,6 +130,8 @@ class BSPTree:
     """(N, 6) float64 ``[lo xyz, hi xyz]``: bounding box of the triangles in
     the node's subtree, widened by :data:`BOX_MARGIN_REL`; the packed layout's
     traversal clips the segment to it."""
+    parts: "ConvexParts" = None
+    """The triangles that bound convex solids (:func:`closed_convex_parts`)."""
     _stats: dict = field(default_factory=dict, repr=False)
 
     @property
@@ -241,6 +243,187 @@ def _rays(a, name):
         raise ValueError(f"{name} must have shape (..., 3), got {a.shape}")
     shape = a.shape[:-1]
     return np.ascontiguousarray(a.reshape(-1, 3)), shape
+
+
+#: a part's points may lie this share of its size (plus the coordinates' magnitude)
+#: off the planes of its triangles and holes and still count as convex and planar
+CONVEX_REL_TOL = 1e-9
+
+#: parts with more than this many (triangles x points) are not tested for convexity
+CONVEX_MAX_WORK = 1 << 20
+
+
+@dataclass
+class ConvexParts:
+    """Triangles that bound convex solids (:func:`closed_convex_parts`), in the
+    layout :func:`radiosity_usd.kernels.shadow_clip.cull_hidden` takes."""
+
+    part: np.ndarray
+    """(T,) int32 the part of every triangle, -1 for none."""
+    plane: np.ndarray
+    """(T, 4) float64 ``[nx, ny, nz, w]``: the triangle's unit plane ``n . x = w`` with
+    its normal out of its part (zeros off parts)."""
+    hole_start: np.ndarray
+    """(n_parts + 1,) int64: the part's holes are rows ``hole_start[c]:hole_start[c + 1]``
+    of ``hole_plane``."""
+    hole_plane: np.ndarray
+    """(H, 4) float64: the plane of every hole (a planar loop of open edges), normal out
+    of the part."""
+
+    @property
+    def n_parts(self) -> int:
+        return int(self.hole_start.shape[0]) - 1
+
+    def arrays(self) -> tuple:
+        return self.part, self.plane, self.hole_start, self.hole_plane
+
+
+def _loops(a, b):
+    """The closed loops of directed edges ``a[i] -> b[i]`` (each point leaving and
+    entered exactly once), as lists of points; None when they are not such loops."""
+    if np.unique(a).size != a.size or np.unique(b).size != b.size or set(a.tolist()) != set(b.tolist()):
+        return None
+    nxt = dict(zip(a.tolist(), b.tolist()))
+    loops = []
+    while nxt:
+        start, cur = next(iter(nxt.items()))
+        loop = [start]
+        del nxt[start]
+        while cur != start:
+            loop.append(cur)
+            cur = nxt.pop(cur)
+        loops.append(loop)
+    return loops
+
+
+def closed_convex_parts(vertices, triangles) -> ConvexParts:
+    """Which triangles bound a convex solid, with their planes out of it.
+
+    A part is a set of triangles connected through shared edges (corners welded
+    by exact position) that is consistently wound (every shared edge used
+    exactly twice, once in each direction) and convex: every point of the part
+    lies behind every triangle's plane (or in front of every one: then the
+    normals are flipped to point out).  Its open edges (used once) must form
+    planar loops, its holes, whose planes also have every point of the part
+    behind them: a box without a bottom, sitting on a floor, is a part with one
+    hole.  Triangles of open, non-manifold, non-convex or flat sets, of sets
+    with fewer than four triangles and degenerate triangles are in no part.
+
+    Seen from a point outside a part's solid and behind (or on) the planes of
+    all its holes, a triangle of the part facing away from the point is hidden
+    behind those facing it: every segment from the point that meets the solid
+    enters it through a triangle facing the point (it cannot enter through a
+    hole).  So a shadow clip may skip those triangles
+    (:func:`radiosity_usd.kernels.shadow_clip.cull_hidden`)."""
+    vertices = np.asarray(vertices, np.float64)
+    triangles = np.asarray(triangles, np.int64)
+    T = int(triangles.shape[0])
+    part = np.full(T, -1, np.int32)
+    plane = np.zeros((T, 4))
+    hole_start = [0]
+    holes = []
+    if T == 0:
+        return ConvexParts(part, plane, np.zeros(1, np.int64), np.zeros((0, 4)))
+    corners = vertices[triangles]  # (T, 3, 3)
+    finite = np.isfinite(corners).all(axis=(1, 2))
+    _, weld = np.unique(np.where(finite[:, None, None], corners, 0.0).reshape(-1, 3), axis=0,
+                        return_inverse=True)
+    weld = weld.reshape(T, 3).astype(np.int64)
+    n_pts = int(weld.max()) + 1
+    cross = np.cross(corners[:, 1] - corners[:, 0], corners[:, 2] - corners[:, 0])
+    with np.errstate(invalid="ignore"):
+        length = np.linalg.norm(cross, axis=1)
+        size = np.abs(corners).max(axis=(1, 2))
+        ok = (finite & (length > 1e-12 * size * size)
+              & (weld[:, 0] != weld[:, 1]) & (weld[:, 1] != weld[:, 2]) & (weld[:, 0] != weld[:, 2]))
+    # directed edges a -> b of every triangle, grouped by the undirected edge
+    a = weld.reshape(-1)
+    b = weld[:, [1, 2, 0]].reshape(-1)
+    tri = np.repeat(np.arange(T), 3)
+    key = np.minimum(a, b) * n_pts + np.maximum(a, b)
+    order = np.argsort(key, kind="stable")
+    key_s = key[order]
+    first = np.r_[True, key_s[1:] != key_s[:-1]]
+    group = np.cumsum(first) - 1
+    count = np.bincount(group)
+    n_fwd = np.bincount(group, weights=(a < b)[order])
+    shared = (count == 2) & (n_fwd == 1)
+    open_edge = count == 1
+    bad = ~ok
+    bad[tri[order][~(shared | open_edge)[group]]] = True
+    # triangles joined through their shared edges
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    start = np.nonzero(first)[0][shared]
+    t1 = tri[order][start]
+    t2 = tri[order][start + 1]
+    n_comp, comp = connected_components(coo_matrix((np.ones(t1.size), (t1, t2)), shape=(T, T)), directed=False)
+    comp_bad = np.zeros(n_comp, bool)
+    comp_bad[comp[bad]] = True
+    # the open edges of every component
+    o_idx = order[open_edge[group]]
+    o_comp = comp[tri[o_idx]]
+    unit = cross / np.where(length > 0, length, 1.0)[:, None]
+    w = np.einsum("ij,ij->i", unit, corners[:, 0])
+    by_comp = np.argsort(comp, kind="stable")
+    bounds = np.searchsorted(comp[by_comp], np.arange(n_comp + 1))
+    o_by = np.argsort(o_comp, kind="stable")
+    o_bounds = np.searchsorted(o_comp[o_by], np.arange(n_comp + 1))
+    pos = np.zeros((n_pts, 3))
+    pos[weld.reshape(-1)] = corners.reshape(-1, 3)
+    next_id = 0
+    for c in range(n_comp):
+        ts = by_comp[bounds[c]:bounds[c + 1]]
+        if comp_bad[c] or ts.size < 4:
+            continue  # a solid has at least four faces
+        ids = np.unique(weld[ts])
+        if ts.size * ids.size > CONVEX_MAX_WORK:
+            continue
+        pts = pos[ids]
+        tol = CONVEX_REL_TOL * float(np.abs(pts).max() + np.ptp(pts, axis=0).max())
+        d = pts @ unit[ts].T - w[ts][None, :]  # (points, triangles)
+        if np.all(d <= tol) and np.any(d < -tol):
+            sign = 1.0
+        elif np.all(d >= -tol) and np.any(d > tol):
+            sign = -1.0
+        else:
+            continue  # not convex, or flat
+        edges = o_idx[o_by[o_bounds[c]:o_bounds[c + 1]]]
+        loops = _loops(a[edges], b[edges]) if edges.size else []
+        if loops is None:
+            continue
+        part_holes = []
+        for loop in loops:
+            q = pos[np.asarray(loop)]
+            # Newell's normal of the loop
+            nrm = np.sum(np.cross(q, np.roll(q, -1, axis=0)), axis=0)
+            nl = float(np.linalg.norm(nrm))
+            if nl <= 0.0:
+                part_holes = None
+                break
+            nrm /= nl
+            wh = float(nrm @ q.mean(axis=0))
+            if np.any(np.abs(q @ nrm - wh) > tol):
+                part_holes = None  # not planar
+                break
+            dh = pts @ nrm - wh
+            if np.all(dh <= tol):
+                part_holes.append([*nrm, wh])
+            elif np.all(dh >= -tol):
+                part_holes.append([*(-nrm), -wh])
+            else:
+                part_holes = None
+                break
+        if part_holes is None:
+            continue
+        part[ts] = next_id
+        plane[ts, :3] = sign * unit[ts]
+        plane[ts, 3] = sign * w[ts]
+        holes += part_holes
+        hole_start.append(len(holes))
+        next_id += 1
+    return ConvexParts(part, plane, np.asarray(hole_start, np.int64),
+                       np.asarray(holes, np.float64).reshape(-1, 4))
 
 
 def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
@@ -510,6 +693,7 @@ def build_bsp(vertices, triangles, *, seed: int = 0, candidates: int = 32,
         depth=int(depth),
         tolerance=float(tol),
         node_box=node_box,
+        parts=closed_convex_parts(vertices, triangles),
         _stats=dict(build_seconds=time.perf_counter() - t_start, seed=int(seed),
                     candidates=candidates, leaf_size=int(leaf_size), split_cost=split_cost,
                     n_dropped=int(n_tri - valid.sum())),

@@ -67,6 +67,10 @@ RECORD_AFTER = 1
 #: fewer, larger pieces meet each occluder fewer times)
 CLIP_WHOLE_LIGHTS = True
 
+#: exact penumbrae skip the triangles of convex parts hidden behind the part's
+#: faces towards the vertex (:func:`radiosity_usd.kernels.shadow_clip.cull_hidden`)
+CULL_HIDDEN = True
+
 #: the pre-test never calls a vertex invisible while its own polygon is in a
 #: pixel within this radius of its own (thesis §4.1: the 8 neighbours)
 HEMICUBE_INVISIBLE_RADIUS = 1
@@ -584,6 +588,8 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     n_tests = 0
     n_tri = int(bsp.v0.shape[0])
     packed = bsp.packed()  # the BSP in the layout the shot kernels walk
+    parts = (bsp.parts.arrays() if CULL_HIDDEN and bsp.parts is not None
+             else (np.zeros(0, np.int32), np.zeros((0, 4)), np.zeros(1, np.int64), np.zeros((0, 4))))
     residual = 1.0
     t_vis = 0.0
     t_penumbra = 0.0
@@ -711,7 +717,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
                     mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
                     mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
                     clip_subs, len(clip_subs), near2, settings.ray_epsilon, float(settings.penumbra_tolerance),
-                    *packed, lum, received,
+                    *packed, *parts, lum, received,
                     mixed, d_rad, rays, clips, clip_fallbacks,
                 )
             else:

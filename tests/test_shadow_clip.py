@@ -19,6 +19,9 @@ from radiosity_usd.accel import build_bsp
 from radiosity_usd.kernels.formfactor import point_polygon_form_factor
 from radiosity_usd.kernels.shadow_clip import make_work, visible_form_factor
 
+#: the parts arguments of visible_form_factor_among for a scene with none
+NO_PARTS = (np.zeros(0, np.int32), np.zeros((0, 4)), np.zeros(1, np.int64), np.zeros((0, 4)))
+
 
 def brute_visible(S, p, n, tris, N=400):
     """(visible, unoccluded) form factor from point p (normal n) to triangle S."""
@@ -179,7 +182,7 @@ def test_one_walk_for_all_leaves_lists_every_leafs_occluders():
         for s, f in zip(node_pts, f_leaf):
             S = np.ascontiguousarray(s)
             own, _ = visible_form_factor(S, f, *p, *n, 1e-9, *packed, make_work())
-            shared, hits = visible_form_factor_among(S, f, *p, *n, 1e-9, *packed, make_work(), pre, n_pre)
+            shared, hits = visible_form_factor_among(S, f, *p, *n, 1e-9, *packed, make_work(), pre, n_pre, *NO_PARTS)
             assert shared == pytest.approx(own, rel=1e-12, abs=1e-15)
             # the leaf's own walk: a subset of the shared list
             w = make_work()

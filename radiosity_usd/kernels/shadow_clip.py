@@ -92,9 +92,10 @@ def _walk_occluders(pts, n_pts, big, planes, filtered, b_plane, b_link, b_tris, 
     """The BSP walk of :func:`region_occluders` and :func:`tetra_occluders`:
     the triangles stored in the nodes that the convex hull of ``pts[:n_pts]``
     reaches (whose subtree box meets the points' box, and whose plane has
-    points within ``SLAB_REL_TOL (|w| + big)`` of it or on both sides), without
-    repeats, in walk order; when ``filtered``, not those wholly outside one of
-    the five ``planes`` (:func:`_apart`).  A node's own triangles lie in its
+    points within ``SLAB_REL_TOL (|w| + big)`` of it or on both sides), in walk
+    order; when ``filtered``, without repeats and not those wholly outside one of
+    the five ``planes`` (:func:`_apart`); else with a triangle held by several
+    nodes once per node (the caller removes the repeats).  A node's own triangles lie in its
     plane, so they are listed only where the hull meets the plane (as a ray
     tests them only where it crosses it).  Returns the count, or -1 when
     ``cand`` or ``stack`` is too small."""
@@ -155,10 +156,11 @@ def _walk_occluders(pts, n_pts, big, planes, filtered, b_plane, b_link, b_tris, 
             if filtered and _apart(planes, b_data, t):
                 continue
             seen = False
-            for i in range(n_c):
-                if cand[i] == t:
-                    seen = True
-                    break
+            if filtered:
+                for i in range(n_c):
+                    if cand[i] == t:
+                        seen = True
+                        break
             if not seen:
                 if n_c == cand.shape[0]:
                     return -1
@@ -177,7 +179,8 @@ def region_occluders(pts, n_pts, b_plane, b_link, b_tris, b_data, stack, cand):
     """Scene triangles stored in the BSP nodes that the convex hull of
     ``pts[:n_pts]`` reaches (the walk of :func:`tetra_occluders` with a point
     set for the tetrahedron's six corners, and no per-triangle test), into
-    ``cand`` without repeats, in walk order.  Returns their count, or -1 when
+    ``cand`` without repeats, in increasing id (sorted: the lists run to
+    hundreds, where a search for repeats as they come costs their square).  Returns their count, or -1 when
     ``cand`` or ``stack`` is too small.  A hull that holds several tetrahedra
     (a vertex and all the leaf subsources of one shot) reaches every node each
     of them reaches, with the same or a wider slack, so its list holds each
@@ -185,7 +188,17 @@ def region_occluders(pts, n_pts, b_plane, b_link, b_tris, b_data, stack, cand):
     big = 0.0
     for q in range(n_pts):
         big = max(big, abs(pts[q, 0]) + abs(pts[q, 1]) + abs(pts[q, 2]))
-    return _walk_occluders(pts, n_pts, big, pts, False, b_plane, b_link, b_tris, b_data, stack, cand)
+    n_c = _walk_occluders(pts, n_pts, big, pts, False, b_plane, b_link, b_tris, b_data, stack, cand)
+    if n_c <= 1:
+        return n_c
+    # a triangle cut by node planes is listed once per node holding it: sort, keep one
+    cand[:n_c].sort()
+    m = 1
+    for i in range(1, n_c):
+        if cand[i] != cand[m - 1]:
+            cand[m] = cand[i]
+            m += 1
+    return m
 
 
 @njit
@@ -209,6 +222,71 @@ def tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stac
         pts[3 + q, 1] = s[q, 1] + NEAR_REL * (py - s[q, 1])
         pts[3 + q, 2] = s[q, 2] + NEAR_REL * (pz - s[q, 2])
     return _walk_occluders(pts, 6, big, planes, True, b_plane, b_link, b_tris, b_data, stack, cand)
+
+
+#: a point counts as in front of (behind) a part's plane when farther than this share
+#: of the magnitude of the numbers involved from it (``|w| + |p|_1``)
+SIDE_REL = 1e-9
+
+
+@njit
+def cull_hidden(cand, n_c, px, py, pz, part, part_plane, hole_start, hole_plane, outside):
+    """Drop from ``cand[:n_c]`` (occluder triangles) those hidden from p behind
+    others of the list: the triangles of a convex part
+    (:func:`radiosity_usd.accel.closed_convex_parts`) that face away from p,
+    when p is outside the part's solid (in front of one of its triangles in the
+    list) and behind or on the planes of all its holes.  Every segment from p
+    that meets such a solid enters it through a triangle facing p, which the
+    list holds wherever the segment lies in the region the list was made for
+    (it holds every triangle meeting the region), so the shadow of the list is
+    unchanged.  ``outside`` (int32, at least ``n_c``) is scratch.  Returns the
+    new count; the order of what is kept is kept."""
+    if part.shape[0] == 0 or n_c <= 0:
+        return n_c
+    mag = abs(px) + abs(py) + abs(pz)
+    n_out = 0
+    for ci in range(n_c):
+        t = cand[ci]
+        c = part[t]
+        if c < 0:
+            continue
+        d = part_plane[t, 0] * px + part_plane[t, 1] * py + part_plane[t, 2] * pz - part_plane[t, 3]
+        if d <= SIDE_REL * (abs(part_plane[t, 3]) + mag):
+            continue
+        seen = False
+        for i in range(n_out):
+            if outside[i] == c:
+                seen = True
+                break
+        if seen:
+            continue
+        ok = True
+        for h in range(hole_start[c], hole_start[c + 1]):
+            dh = hole_plane[h, 0] * px + hole_plane[h, 1] * py + hole_plane[h, 2] * pz - hole_plane[h, 3]
+            if dh > SIDE_REL * (abs(hole_plane[h, 3]) + mag):
+                ok = False
+                break
+        if ok and n_out < outside.shape[0]:
+            outside[n_out] = c
+            n_out += 1
+    if n_out == 0:
+        return n_c
+    m = 0
+    for ci in range(n_c):
+        t = cand[ci]
+        c = part[t]
+        keep = True
+        if c >= 0:
+            d = part_plane[t, 0] * px + part_plane[t, 1] * py + part_plane[t, 2] * pz - part_plane[t, 3]
+            if d < -SIDE_REL * (abs(part_plane[t, 3]) + mag):
+                for i in range(n_out):
+                    if outside[i] == c:
+                        keep = False
+                        break
+        if keep:
+            cand[m] = t
+            m += 1
+    return m
 
 
 @njit
@@ -250,12 +328,13 @@ def visible_form_factor(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_lin
     """:func:`visible_form_factor_among` with the occluders found by this
     tetrahedron's own walk (:func:`tetra_occluders`)."""
     return visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data,
-                                     work, work[1], -1)
+                                     work, work[1], -1, np.zeros(0, np.int32), np.zeros((0, 4)), np.zeros(1, np.int64),
+                                     np.zeros((0, 4)))
 
 
 @njit
 def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data, work,
-                              pre, n_pre):
+                              pre, n_pre, part, part_plane, hole_start, hole_plane):
     """Form factor from vertex p (unit normal n) to the part of triangle ``s``
     (3, 3) that no scene triangle hides from p, and the number of occluders
     clipped; the form factor is -1 when a fixed buffer was too small (the
@@ -265,7 +344,9 @@ def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane,
     ``n_pre >= 0``, the occluders are those of ``pre[:n_pre]`` (a
     :func:`region_occluders` list of a hull holding the tetrahedron) that are
     not wholly outside one of its planes, in that order; otherwise its own
-    :func:`tetra_occluders` walk finds them.
+    :func:`tetra_occluders` walk finds them, less those :func:`cull_hidden`
+    finds hidden (``part, part_plane, hole_start, hole_plane``:
+    :class:`radiosity_usd.accel.ConvexParts`, empty arrays for none).
 
     Occluders count between ``NEAR_REL`` of p's height over S's plane above
     that plane and below p, so S's own mesh and the receiver's own faces do not
@@ -348,6 +429,7 @@ def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane,
                 n_c += 1
     else:
         n_c = tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stack, cand, pts)
+        n_c = cull_hidden(cand, n_c, px, py, pz, part, part_plane, hole_start, hole_plane, stack)
     if n_c < 0:
         return -1.0, 0
     if n_c == 0:

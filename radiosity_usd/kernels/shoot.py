@@ -20,7 +20,7 @@ from ._jit import njit, pjit, prange
 from .bsp import bsp_occluded_packed
 from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
-from .shadow_clip import NEAR_REL, region_occluders, visible_form_factor_among
+from .shadow_clip import NEAR_REL, cull_hidden, region_occluders, visible_form_factor_among
 from .shadow_clip import make_work as make_clip_work
 
 #: largest subsource elongation, thesis §3.4 ("aspect ratio between 1/2 and 2"): a
@@ -37,7 +37,6 @@ VERTEX_BLOCK = 64
 #: occluders one vertex's shared walk over all its leaf subsources may list
 #: (clip_penumbrae); more: each leaf walks for itself
 REGION_CANDIDATES = 2048
-
 
 @njit
 def node_unshot(node_start, node_stop, leaf_start, leaf_stop, elem_area, elem_unshot, node_area, out):
@@ -983,31 +982,40 @@ def _leaves_occluders(leaves, k, f_leaf, node_pts, px, py, pz, b_plane, b_link, 
             hi0 = max(hi0, node_pts[n, q, 0])
             hi1 = max(hi1, node_pts[n, q, 1])
             hi2 = max(hi2, node_pts[n, q, 2])
+    # the box's distinct corners (a flat box, a light's, has four), each cut short at both ends
+    m = 0
     for c in range(8):
+        if (c & 1 and hi0 == lo0) or (c & 2 and hi1 == lo1) or (c & 4 and hi2 == lo2):
+            continue
         cx = hi0 if c & 1 else lo0
         cy = hi1 if c & 2 else lo1
         cz = hi2 if c & 4 else lo2
-        hull[c, 0] = px + NEAR_REL * (cx - px)
-        hull[c, 1] = py + NEAR_REL * (cy - py)
-        hull[c, 2] = pz + NEAR_REL * (cz - pz)
-        hull[8 + c, 0] = cx + NEAR_REL * (px - cx)
-        hull[8 + c, 1] = cy + NEAR_REL * (py - cy)
-        hull[8 + c, 2] = cz + NEAR_REL * (pz - cz)
-    return region_occluders(hull, 16, b_plane, b_link, b_tris, b_data, stack, pre)
+        hull[m, 0] = px + NEAR_REL * (cx - px)
+        hull[m, 1] = py + NEAR_REL * (cy - py)
+        hull[m, 2] = pz + NEAR_REL * (cz - pz)
+        hull[m + 1, 0] = cx + NEAR_REL * (px - cx)
+        hull[m + 1, 1] = cy + NEAR_REL * (py - cy)
+        hull[m + 1, 2] = cz + NEAR_REL * (pz - cz)
+        m += 2
+    return region_occluders(hull, m, b_plane, b_link, b_tris, b_data, stack, pre)
 
 
 @pjit
 def clip_penumbrae(vpos, vnrm, vrho, vrecv,
                    node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children,
                    node_unshot_, subs, n_subs, near2, eps_len, tolerance,
-                   b_plane, b_link, b_tris, b_data, lum, received,
+                   b_plane, b_link, b_tris, b_data, part, part_plane, hole_start, hole_plane, lum, received,
                    flagged, d_rad, rays, clips, fallbacks):
     """Redo the shot for the ``flagged`` vertices (1, a penumbra: some
     subsources visible, some blocked; 2 and up, near one) with the visible part
     of each leaf subsource of :func:`shoot`'s walk for the vertex
     (:func:`radiosity_usd.kernels.shadow_clip.visible_form_factor_among`: the
     occluders in the tetrahedron vertex-subsource, projected onto the
-    subsource and subtracted, Baum's formula on the rest).
+    subsource and subtracted, Baum's formula on the rest).  The occluders of
+    convex parts that face away from the vertex are skipped where the parts'
+    faces towards it hide them (``part, part_plane, hole_start, hole_plane``:
+    :class:`radiosity_usd.accel.ConvexParts`, empty arrays for none;
+    :func:`radiosity_usd.kernels.shadow_clip.cull_hidden`).
 
     The leaves that would bring least, together at most ``tolerance`` of what
     the vertex receives (``received`` from the shots before plus this shot's
@@ -1027,6 +1035,7 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
             continue  # black: receives nothing whatever it sees
         work = make_clip_work()
         pre = np.empty(REGION_CANDIDATES, np.int32)
+        outside = np.empty(REGION_CANDIDATES, np.int32)
         hull = np.empty((16, 3))
         tri = np.empty((3, 3))
         ff_work = np.empty((MAX_POLY, 3))
@@ -1068,9 +1077,10 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
                 if n_pre == -2:
                     n_pre = _leaves_occluders(leaves, k, f_leaf, node_pts, px, py, pz, b_plane, b_link, b_tris,
                                               b_data, hull, work[0], pre)
+                    n_pre = cull_hidden(pre, n_pre, px, py, pz, part, part_plane, hole_start, hole_plane, outside)
                 load_triangle(node_pts, n, tri)
                 fv, c = visible_form_factor_among(tri, f, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris,
-                                                  b_data, work, pre, n_pre)
+                                                  b_data, work, pre, n_pre, part, part_plane, hole_start, hole_plane)
                 nc += c
                 if fv < 0.0:
                     nf += 1  # a buffer overflowed: one ray
