@@ -82,6 +82,19 @@ def _stack_i64(typingctx, n):
     return types.CPointer(types.int64)(n), codegen
 
 
+@intrinsic
+def _stack_i32(typingctx, n):
+    """Pointer to ``n`` (a literal) int32 slots in the caller's stack frame."""
+    if not isinstance(n, types.IntegerLiteral):
+        return None
+
+    def codegen(context, builder, signature, args):
+        return cgutils.alloca_once(builder, context.get_value_type(types.int32),
+                                   size=n.literal_value)
+
+    return types.CPointer(types.int32)(n), codegen
+
+
 @njit
 def ray_triangle(ox, oy, oz, dx, dy, dz, v0, e1, e2, k):
     """Möller & Trumbore (1997) ray/triangle test against triangle ``k``.

@@ -589,7 +589,9 @@ def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane,
 def make_work(fragments=MAX_FRAGMENTS):
     """Scratch buffers of :func:`visible_form_factor` (one set per thread) for up to
     ``fragments`` visible fragments (the two fragment buffers are 98 kB each at
-    MAX_FRAGMENTS: a kernel that may not clip asks for 1)."""
+    MAX_FRAGMENTS: a kernel that may not clip asks for 1).
+    :func:`radiosity_usd.kernels.shoot.clip_penumbrae` lays out the same tuple in
+    its stack frame: change both together."""
     return (np.empty(128, np.int64), np.empty(MAX_CANDIDATES, np.int32), np.empty((6, 3)), np.empty((5, 4)),
             np.empty((16, 3)), np.empty((16, 3)),
             np.empty((fragments, FRAGMENT_VERTICES, 2)), np.empty(fragments, np.int32),

@@ -15,13 +15,14 @@ from __future__ import annotations
 import math
 
 import numpy as np
+from numba import carray
 
 from ._jit import njit, pjit, prange
-from .bsp import bsp_occluded_packed
+from .bsp import _stack_f64, _stack_i32, _stack_i64, bsp_occluded_packed
 from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
 from .shadow_clip import NEAR_REL, cull_hidden, region_occluders, visible_form_factor_among
-from .shadow_clip import make_work as make_clip_work
+from .shadow_clip import FRAGMENT_VERTICES, MAX_CANDIDATES, MAX_FRAGMENTS
 
 #: largest subsource elongation, thesis §3.4 ("aspect ratio between 1/2 and 2"): a
 #: triangle's L^2 / 2A (longest edge over the height on it) is (r^2 + 1) / r for the
@@ -30,6 +31,15 @@ MAX_ASPECT = 2.5
 
 #: depth of the per-vertex subsource stack; deeper descents stop refining
 STACK = 256
+
+#: slots of the per-thread scratch (stack frame, no heap) of the hot kernels: Baum's
+#: polygon work array, and a vertex's leaf subsources before they spill to the heap
+WORK_SLOTS = MAX_POLY * 3
+LEAF_SLOTS = 1024
+FRAGMENT_SLOTS = MAX_FRAGMENTS * FRAGMENT_VERTICES * 2
+FV2_SLOTS = FRAGMENT_VERTICES * 2
+FV3_SLOTS = FRAGMENT_VERTICES * 3
+FV3P_SLOTS = FV3_SLOTS + 3
 
 #: vertices per work item of shoot_hemicubes (one hemicube at a time over a block)
 VERTEX_BLOCK = 64
@@ -188,9 +198,10 @@ def shoot(vpos, vnrm, vrho, vrecv,
         mixed[v] = 0
         if not vrecv[v]:
             continue
-        work = np.empty((MAX_POLY, 3))
-        poly = np.empty((3, 3))
-        stack = np.empty(STACK, np.int32)
+        # scratch in the thread's stack frame: a heap array per vertex costs more than its walk
+        work = carray(_stack_f64(WORK_SLOTS), (MAX_POLY, 3))
+        poly = carray(_stack_f64(9), (3, 3))
+        stack = carray(_stack_i32(STACK), STACK)
         px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
         nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
         a0 = 0.0
@@ -252,7 +263,7 @@ def vis_points(n, node_child_start, node_child_count, node_children, out):
     Written to ``out`` (MAX_VIS,); returns the count."""
     out[0] = n
     m = 1
-    tmp = np.empty(MAX_VIS, np.int32)
+    tmp = carray(_stack_i32(MAX_VIS), MAX_VIS)  # stack frame: called per vertex and node
     for _ in range(VIS_DEPTH):
         k = 0
         for i in range(m):
@@ -287,10 +298,11 @@ def row_lengths(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
         out[v] = 0
         if not vrecv[v]:
             continue
-        stack = np.empty(STACK, np.int32)
+        stack = carray(_stack_i32(STACK), STACK)
         _, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
                               node_child_count, node_children, vpos[v, 0], vpos[v, 1], vpos[v, 2],
-                              vnrm[v, 0], vnrm[v, 1], vnrm[v, 2], near2, eps_len, stack)
+                              vnrm[v, 0], vnrm[v, 1], vnrm[v, 2], near2, eps_len, stack,
+                              carray(_stack_i32(LEAF_SLOTS), LEAF_SLOTS))
         out[v] = k
 
 
@@ -308,14 +320,15 @@ def record_rows(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
         rays[v] = 0
         if not vrecv[v]:
             continue
-        work = np.empty((MAX_POLY, 3))
-        poly = np.empty((3, 3))
-        stack = np.empty(STACK, np.int32)
-        pts = np.empty(MAX_VIS, np.int32)
+        work = carray(_stack_f64(WORK_SLOTS), (MAX_POLY, 3))
+        poly = carray(_stack_f64(9), (3, 3))
+        stack = carray(_stack_i32(STACK), STACK)
+        pts = carray(_stack_i32(MAX_VIS), MAX_VIS)
         px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
         nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
         leaves, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
-                                   node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack)
+                                   node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack,
+                                   carray(_stack_i32(LEAF_SLOTS), LEAF_SLOTS))
         j = row_start[v]
         nr = 0
         for li in range(k):
@@ -824,10 +837,11 @@ def _leaf_subsources(n0, node_pts, node_nrm, node_cen, node_area, node_child_sta
 
 @njit
 def _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
-                   node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack):
+                   node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack, buf):
     """The leaf subsources of a shot's ``subs[:n_subs]`` for vertex p (:func:`_leaf_subsources`
-    of each) and their count."""
-    leaves = np.empty(max(64, 4 * n_subs), np.int32)
+    of each) and their count: in ``buf`` (the caller's scratch) while they fit, else in
+    a heap array (an empty ``buf``: always)."""
+    leaves = buf if buf.shape[0] >= max(64, 4 * n_subs) else np.empty(max(64, 4 * n_subs), np.int32)
     k = 0
     for si in range(n_subs):
         leaves, k = _leaf_subsources(subs[si], node_pts, node_nrm, node_cen, node_area, node_child_start,
@@ -871,7 +885,8 @@ def refine_penumbrae(vpos, vnrm, vrho, vrecv,
         nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
         # the shot's leaf subsources for this vertex, and its unoccluded form factor from them
         leaves, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
-                                   node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack)
+                                   node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack,
+                                   np.empty(0, np.int32))
         # each leaf's centre ray (as in shoot), form factor, centroid and reach
         vis_c = np.empty(k, np.bool_)
         f_leaf = np.empty(k)
@@ -1033,17 +1048,29 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
         rho_lum = lum[0] * vrho[v, 0] + lum[1] * vrho[v, 1] + lum[2] * vrho[v, 2]
         if rho_lum <= 0.0:
             continue  # black: receives nothing whatever it sees
-        work = make_clip_work()
-        pre = np.empty(REGION_CANDIDATES, np.int32)
-        outside = np.empty(REGION_CANDIDATES, np.int32)
-        hull = np.empty((16, 3))
-        tri = np.empty((3, 3))
-        ff_work = np.empty((MAX_POLY, 3))
-        stack = np.empty(STACK, np.int32)
+        # scratch in the thread's stack frame (about 220 kB), not on the heap per vertex
+        work = (carray(_stack_i64(128), 128), carray(_stack_i32(MAX_CANDIDATES), MAX_CANDIDATES),
+                carray(_stack_f64(18), (6, 3)), carray(_stack_f64(20), (5, 4)),
+                carray(_stack_f64(48), (16, 3)), carray(_stack_f64(48), (16, 3)),
+                carray(_stack_f64(FRAGMENT_SLOTS), (MAX_FRAGMENTS, FRAGMENT_VERTICES, 2)),
+                carray(_stack_i32(MAX_FRAGMENTS), MAX_FRAGMENTS),
+                carray(_stack_f64(FRAGMENT_SLOTS), (MAX_FRAGMENTS, FRAGMENT_VERTICES, 2)),
+                carray(_stack_i32(MAX_FRAGMENTS), MAX_FRAGMENTS),
+                carray(_stack_f64(32), (16, 2)), carray(_stack_f64(FV2_SLOTS), (FRAGMENT_VERTICES, 2)),
+                carray(_stack_f64(FV2_SLOTS), (FRAGMENT_VERTICES, 2)),
+                carray(_stack_f64(FV3_SLOTS), (FRAGMENT_VERTICES, 3)),
+                carray(_stack_f64(FV3P_SLOTS), (FRAGMENT_VERTICES + 1, 3)))
+        pre = carray(_stack_i32(REGION_CANDIDATES), REGION_CANDIDATES)
+        outside = carray(_stack_i32(REGION_CANDIDATES), REGION_CANDIDATES)
+        hull = carray(_stack_f64(48), (16, 3))
+        tri = carray(_stack_f64(9), (3, 3))
+        ff_work = carray(_stack_f64(WORK_SLOTS), (MAX_POLY, 3))
+        stack = carray(_stack_i32(STACK), STACK)
         px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
         nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
         leaves, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
-                                   node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack)
+                                   node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack,
+                                   carray(_stack_i32(LEAF_SLOTS), LEAF_SLOTS))
         # each leaf's unoccluded form factor and what it would bring (luminance)
         f_leaf = np.empty(k)
         bring = np.empty(k)
