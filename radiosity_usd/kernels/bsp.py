@@ -56,43 +56,26 @@ PARALLEL_SIN = 1e-8
 SLAB_REL_TOL = 1e-9
 
 
-@intrinsic
-def _stack_f64(typingctx, n):
-    """Pointer to ``n`` (a literal) float64 slots in the caller's stack frame."""
-    if not isinstance(n, types.IntegerLiteral):
-        return None
+def _stack_slots(dtype):
+    """An intrinsic ``f(n)``: pointer to ``n`` (a literal) ``dtype`` slots in the
+    caller's stack frame (freed when the caller returns: never return a view of it)."""
 
-    def codegen(context, builder, signature, args):
-        return cgutils.alloca_once(builder, context.get_value_type(types.float64),
-                                   size=n.literal_value)
+    @intrinsic
+    def stack_slots(typingctx, n):
+        if not isinstance(n, types.IntegerLiteral):
+            return None
 
-    return types.CPointer(types.float64)(n), codegen
+        def codegen(context, builder, signature, args):
+            return cgutils.alloca_once(builder, context.get_value_type(dtype), size=n.literal_value)
 
+        return types.CPointer(dtype)(n), codegen
 
-@intrinsic
-def _stack_i64(typingctx, n):
-    """Pointer to ``n`` (a literal) int64 slots in the caller's stack frame."""
-    if not isinstance(n, types.IntegerLiteral):
-        return None
-
-    def codegen(context, builder, signature, args):
-        return cgutils.alloca_once(builder, context.get_value_type(types.int64),
-                                   size=n.literal_value)
-
-    return types.CPointer(types.int64)(n), codegen
+    return stack_slots
 
 
-@intrinsic
-def _stack_i32(typingctx, n):
-    """Pointer to ``n`` (a literal) int32 slots in the caller's stack frame."""
-    if not isinstance(n, types.IntegerLiteral):
-        return None
-
-    def codegen(context, builder, signature, args):
-        return cgutils.alloca_once(builder, context.get_value_type(types.int32),
-                                   size=n.literal_value)
-
-    return types.CPointer(types.int32)(n), codegen
+_stack_f64 = _stack_slots(types.float64)
+_stack_i64 = _stack_slots(types.int64)
+_stack_i32 = _stack_slots(types.int32)
 
 
 @njit
