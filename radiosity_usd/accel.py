@@ -252,6 +252,11 @@ CONVEX_REL_TOL = 1e-9
 #: parts with more than this many (triangles x points) are not tested for convexity
 CONVEX_MAX_WORK = 1 << 20
 
+#: at most this many candidate parts are tested (those of most triangles first): the
+#: test is a few numpy calls per part, about 0.25 ms, and a scene of many small
+#: objects would otherwise spend seconds on it
+CONVEX_MAX_PARTS = 4096
+
 
 @dataclass
 class ConvexParts:
@@ -307,7 +312,8 @@ def closed_convex_parts(vertices, triangles) -> ConvexParts:
     planar loops, its holes, whose planes also have every point of the part
     behind them: a box without a bottom, sitting on a floor, is a part with one
     hole.  Triangles of open, non-manifold, non-convex or flat sets, of sets
-    with fewer than four triangles and degenerate triangles are in no part.
+    with fewer than four triangles and degenerate triangles are in no part; of
+    the candidate sets only the ``CONVEX_MAX_PARTS`` with most triangles are tested.
 
     Seen from a point outside a part's solid and behind (or on) the planes of
     all its holes, a triangle of the part facing away from the point is hidden
@@ -372,10 +378,12 @@ def closed_convex_parts(vertices, triangles) -> ConvexParts:
     pos = np.zeros((n_pts, 3))
     pos[weld.reshape(-1)] = corners.reshape(-1, 3)
     next_id = 0
-    for c in range(n_comp):
+    sizes = np.diff(bounds)
+    todo = np.nonzero(~comp_bad & (sizes >= 4))[0]  # a solid has at least four faces
+    if todo.size > CONVEX_MAX_PARTS:
+        todo = np.sort(todo[np.argsort(-sizes[todo], kind="stable")[:CONVEX_MAX_PARTS]])
+    for c in todo.tolist():
         ts = by_comp[bounds[c]:bounds[c + 1]]
-        if comp_bad[c] or ts.size < 4:
-            continue  # a solid has at least four faces
         ids = np.unique(weld[ts])
         if ts.size * ids.size > CONVEX_MAX_WORK:
             continue

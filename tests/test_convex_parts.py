@@ -178,3 +178,15 @@ def test_a_bake_skipping_hidden_faces_gives_the_same_light(monkeypatch):
     assert culled.stats["penumbra_clips"] < 0.9 * every.stats["penumbra_clips"]  # measured 0.86
     lc, le = culled.radiosity @ LUMINANCE, every.radiosity @ LUMINANCE
     assert np.max(np.abs(lc - le)) < 1e-9 * le.max()
+
+
+def test_only_the_largest_candidate_parts_are_tested(monkeypatch):
+    from radiosity_usd import accel
+
+    pts, tris = merge(box((0, 0, 0), (1, 1, 1), faces=("top", "xlo", "xhi", "ylo", "yhi")),
+                      box((3, 0, 0), (4, 1, 1)), box((6, 0, 0), (7, 1, 1), faces=("top", "xlo", "xhi", "ylo", "yhi")))
+    assert closed_convex_parts(pts, tris).n_parts == 3
+    monkeypatch.setattr(accel, "CONVEX_MAX_PARTS", 1)
+    parts = closed_convex_parts(pts, tris)
+    # the closed box (12 triangles) beats the open ones (10)
+    assert parts.n_parts == 1 and np.all(parts.part[10:22] == 0) and np.all(parts.part[:10] == -1)
