@@ -275,6 +275,11 @@ class ConvexParts:
     """(H, 4) float64: the plane of every hole (a planar loop of open edges), normal out
     of the part."""
 
+    @classmethod
+    def empty(cls) -> "ConvexParts":
+        """No parts: what the kernels take to skip nothing."""
+        return cls(np.zeros(0, np.int32), np.zeros((0, 4)), np.zeros(1, np.int64), np.zeros((0, 4)))
+
     @property
     def n_parts(self) -> int:
         return int(self.hole_start.shape[0]) - 1
@@ -329,7 +334,7 @@ def closed_convex_parts(vertices, triangles) -> ConvexParts:
     hole_start = [0]
     holes = []
     if T == 0:
-        return ConvexParts(part, plane, np.zeros(1, np.int64), np.zeros((0, 4)))
+        return ConvexParts.empty()
     corners = vertices[triangles]  # (T, 3, 3)
     finite = np.isfinite(corners).all(axis=(1, 2))
     _, weld = np.unique(np.where(finite[:, None, None], corners, 0.0).reshape(-1, 3), axis=0,

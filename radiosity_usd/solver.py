@@ -27,7 +27,7 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
-from .accel import BSPTree, build_bsp
+from .accel import BSPTree, ConvexParts, build_bsp
 from .errors import SolverError
 from .kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
 from .kernels.shoot import (MAX_VIS, PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae,
@@ -588,8 +588,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     n_tests = 0
     n_tri = int(bsp.v0.shape[0])
     packed = bsp.packed()  # the BSP in the layout the shot kernels walk
-    parts = (bsp.parts.arrays() if CULL_HIDDEN and bsp.parts is not None
-             else (np.zeros(0, np.int32), np.zeros((0, 4)), np.zeros(1, np.int64), np.zeros((0, 4))))
+    parts = (bsp.parts if CULL_HIDDEN and bsp.parts is not None else ConvexParts.empty()).arrays()
     residual = 1.0
     t_vis = 0.0
     t_penumbra = 0.0

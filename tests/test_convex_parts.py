@@ -13,7 +13,7 @@ import pytest
 from scipy.spatial import ConvexHull
 
 from exact_reference import visible_form_factors
-from radiosity_usd.accel import build_bsp, closed_convex_parts
+from radiosity_usd.accel import ConvexParts, build_bsp, closed_convex_parts
 from radiosity_usd.kernels.formfactor import point_polygon_form_factor
 from radiosity_usd.kernels.shadow_clip import make_work, visible_form_factor_among
 
@@ -134,7 +134,7 @@ def test_skipping_hidden_faces_keeps_the_exact_shadow(faces, culls):
     corners = pts  # the box's eight corners
     halves = [np.ascontiguousarray(src[[0, 1, 2]]), np.ascontiguousarray(src[[0, 2, 3]])]
     n = np.array([0.0, 0.0, -1.0])
-    no_parts = (np.zeros(0, np.int32), np.zeros((0, 4)), np.zeros(1, np.int64), np.zeros((0, 4)))
+    no_parts = ConvexParts.empty().arrays()
     rng = np.random.default_rng(11)
     fewer = 0
     shadowed = 0

@@ -15,12 +15,12 @@ import numpy as np
 import pytest
 
 from exact_reference import visible_form_factors
-from radiosity_usd.accel import build_bsp
+from radiosity_usd.accel import ConvexParts, build_bsp
 from radiosity_usd.kernels.formfactor import point_polygon_form_factor
 from radiosity_usd.kernels.shadow_clip import make_work, visible_form_factor
 
 #: the parts arguments of visible_form_factor_among for a scene with none
-NO_PARTS = (np.zeros(0, np.int32), np.zeros((0, 4)), np.zeros(1, np.int64), np.zeros((0, 4)))
+NO_PARTS = ConvexParts.empty().arrays()
 
 
 def brute_visible(S, p, n, tris, N=400):

@@ -48,6 +48,7 @@ VERTEX_BLOCK = 64
 #: (clip_penumbrae); more: each leaf walks for itself
 REGION_CANDIDATES = 2048
 
+
 @njit
 def node_unshot(node_start, node_stop, leaf_start, leaf_stop, elem_area, elem_unshot, node_area, out):
     """Area-weighted mean unshot radiosity (W m^-2, RGB) of nodes [node_start, node_stop)."""
