@@ -28,6 +28,7 @@ from radiosity_usd.kernels.bsp import (
     brute_closest_hit,
     brute_closest_hit_batch,
     bsp_occluded_segments,
+    bsp_blocker_packed,
     bsp_occluded_segments_packed,
     ray_triangle,
     ray_triangle_packed,
@@ -498,3 +499,45 @@ def test_unknown_split_cost_is_refused():
     V, T = box_room(100, np.random.default_rng(0))
     with pytest.raises(ValueError, match="split_cost"):
         build_bsp(V, T, split_cost="median")
+
+
+@pytest.mark.parametrize("seed", [3, 17])
+def test_blocker_walk_and_the_shadow_cache(seed):
+    """bsp_blocker_packed answers like the occlusion walk and names a triangle the
+    independent naive test finds on the segment; the shadow cache (kernels/shoot.
+    _cached_blocker) returns its cached triangle exactly when that triangle blocks
+    (naive test), else the walk's answer."""
+    from radiosity_usd.kernels.shoot import _cached_blocker
+
+    rng = np.random.default_rng(seed)
+    V, T = box_room(400, rng, None)
+    tree = build_bsp(V, T, seed=seed)
+    o, q = segments(V, T, 300, rng)
+    eps_len = 1e-9 * float(np.linalg.norm(V.max(axis=0) - V.min(axis=0)))
+    packed = tree.packed()
+    occ = bsp_occluded_segments_packed(o, q, eps_len, *packed)
+    d = q - o
+    with np.errstate(divide="ignore"):  # zero-length segments: an empty interval
+        m = eps_len / np.linalg.norm(d, axis=1)
+    corners = np.stack([tree.v0, tree.v0 + tree.e1, tree.v0 + tree.e2], axis=1).reshape(-1, 3)
+    tris = np.arange(corners.shape[0]).reshape(-1, 3)
+
+    def blocks(r, k):
+        t = naive_ray_triangles(corners, tris[k:k + 1], o[r], d[r])[0]
+        return m[r] < t < 1.0 - m[r]
+
+    n_cached = 0
+    for r in range(o.shape[0]):
+        k = bsp_blocker_packed(*o[r], *d[r], m[r], 1.0 - m[r], *packed)
+        assert (k >= 0) == occ[r]
+        if k >= 0 and not _grazing(corners, tris[k:k + 1], d[r]).any():
+            assert blocks(r, k), f"ray {r}: triangle {k} does not block it"
+        for last in (-1, int(rng.integers(tree.v0.shape[0])), k):
+            c = _cached_blocker(*o[r], *d[r], m[r], 1.0 - m[r], last, *packed)
+            if last >= 0 and ray_triangle_packed(*o[r], *d[r], packed[3], last) > m[r] and \
+                    ray_triangle_packed(*o[r], *d[r], packed[3], last) < 1.0 - m[r]:
+                assert c == last
+                n_cached += 1
+            else:
+                assert c == k
+    assert n_cached > 0 and occ.any() and not occ.all()

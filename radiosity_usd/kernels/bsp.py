@@ -683,8 +683,15 @@ def bsp_occluded_packed(ox, oy, oz, dx, dy, dz, t_min, t_max, node_plane, node_l
     """:func:`bsp_occluded` on the packed layout: the same walk (direction
     pruning, any-hit), with the per-ray parts of the slab tolerance hoisted and
     the segment clipped to each node's subtree box first."""
+    return bsp_blocker_packed(ox, oy, oz, dx, dy, dz, t_min, t_max, node_plane, node_link, node_tris, tri_data) >= 0
+
+
+@njit
+def bsp_blocker_packed(ox, oy, oz, dx, dy, dz, t_min, t_max, node_plane, node_link, node_tris, tri_data):
+    """The walk of :func:`bsp_occluded_packed`: the row of ``tri_data`` of the first
+    triangle found that the ray hits at ``t_min < t < t_max``, or -1 if none does."""
     if node_plane.shape[0] == 0 or not (t_min < t_max):
-        return False
+        return -1
     stack_node = carray(_stack_i64(STACK_SIZE), STACK_SIZE)
     stack_lo = carray(_stack_f64(STACK_SIZE), STACK_SIZE)
     stack_hi = carray(_stack_f64(STACK_SIZE), STACK_SIZE)
@@ -782,14 +789,14 @@ def bsp_occluded_packed(ox, oy, oz, dx, dy, dz, t_min, t_max, node_plane, node_l
                 for j in range(first, first + count):
                     t = ray_triangle_packed(ox, oy, oz, dx, dy, dz, tri_data, node_tris[j])
                     if t > t_min and t < t_max:
-                        return True
+                        return node_tris[j]
             if far >= 0 and f_lo <= f_hi:
                 if sp >= STACK_SIZE:
                     for j in range(node_tris.shape[0]):
                         t = ray_triangle_packed(ox, oy, oz, dx, dy, dz, tri_data, node_tris[j])
                         if t > t_min and t < t_max:
-                            return True
-                    return False
+                            return node_tris[j]
+                    return -1
                 stack_node[sp] = far
                 stack_lo[sp] = f_lo
                 stack_hi[sp] = f_hi
@@ -800,7 +807,7 @@ def bsp_occluded_packed(ox, oy, oz, dx, dy, dz, t_min, t_max, node_plane, node_l
                 tb = n_hi
                 continue
         if sp == 0:
-            return False
+            return -1
         sp -= 1
         node = stack_node[sp]
         ta = stack_lo[sp]

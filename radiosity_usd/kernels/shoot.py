@@ -18,7 +18,7 @@ import numpy as np
 from numba import carray
 
 from ._jit import njit, pjit, prange
-from .bsp import _stack_f64, _stack_i32, _stack_i64, bsp_occluded_packed
+from .bsp import _stack_f64, _stack_i32, _stack_i64, bsp_blocker_packed, bsp_occluded_packed, ray_triangle_packed
 from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
 from .shadow_clip import NEAR_REL, cull_hidden, region_occluders, visible_form_factor_among
@@ -210,6 +210,7 @@ def shoot(vpos, vnrm, vrho, vrecv,
         a2 = 0.0
         nr = 0
         n_blocked = 0
+        last = -1  # shadow cache (_cached_blocker)
         for si in range(n_subs):
             sp = 0
             stack[sp] = subs[si]
@@ -232,8 +233,9 @@ def shoot(vpos, vnrm, vrho, vrecv,
                 dist = math.sqrt(dx * dx + dy * dy + dz * dz)
                 m = eps_len / dist
                 nr += 1
-                if bsp_occluded_packed(cx, cy, cz, dx, dy, dz, m, 1.0 - m,
-                                b_plane, b_link, b_tris, b_data):
+                hit = _cached_blocker(cx, cy, cz, dx, dy, dz, m, 1.0 - m, last, b_plane, b_link, b_tris, b_data)
+                if hit >= 0:
+                    last = hit
                     n_blocked += 1
                     continue
                 f = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work)
@@ -332,6 +334,7 @@ def record_rows(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
                                    carray(_stack_i32(LEAF_SLOTS), LEAF_SLOTS))
         j = row_start[v]
         nr = 0
+        last = -1  # shadow cache (_cached_blocker)
         for li in range(k):
             n = leaves[li]
             m = vis_points(n, node_child_start, node_child_count, node_children, pts)
@@ -339,8 +342,11 @@ def record_rows(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
             for i in range(m):
                 q = pts[i]
                 nr += 1
-                if _segment_visible(node_cen[q, 0], node_cen[q, 1], node_cen[q, 2], px, py, pz, eps_len,
-                                    b_plane, b_link, b_tris, b_data):
+                hit = _segment_blocker(node_cen[q, 0], node_cen[q, 1], node_cen[q, 2], px, py, pz, eps_len, last,
+                                       b_plane, b_link, b_tris, b_data)
+                if hit >= 0:
+                    last = hit
+                else:
                     bits |= 1 << i
             row_node[j] = n
             row_vis[j] = bits
@@ -600,12 +606,33 @@ CORNER_INSET = 0.01
 @njit
 def _segment_visible(qx, qy, qz, px, py, pz, eps_len, b_plane, b_link, b_tris, b_data):
     """Whether the segment from source point q to vertex p is unblocked (margins eps_len at both ends)."""
+    return _segment_blocker(qx, qy, qz, px, py, pz, eps_len, -1, b_plane, b_link, b_tris, b_data) < 0
+
+
+@njit
+def _segment_blocker(qx, qy, qz, px, py, pz, eps_len, last, b_plane, b_link, b_tris, b_data):
+    """A triangle that blocks the segment from source point q to vertex p (margins
+    eps_len at both ends), ``last`` tried first (:func:`_cached_blocker`); -1 if none."""
     dx, dy, dz = px - qx, py - qy, pz - qz
     dist = math.sqrt(dx * dx + dy * dy + dz * dz)
     if dist <= 2.0 * eps_len:
-        return True
+        return -1
     m = eps_len / dist
-    return not bsp_occluded_packed(qx, qy, qz, dx, dy, dz, m, 1.0 - m, b_plane, b_link, b_tris, b_data)
+    return _cached_blocker(qx, qy, qz, dx, dy, dz, m, 1.0 - m, last, b_plane, b_link, b_tris, b_data)
+
+
+@njit
+def _cached_blocker(ox, oy, oz, dx, dy, dz, t_min, t_max, last, b_plane, b_link, b_tris, b_data):
+    """:func:`~radiosity_usd.kernels.bsp.bsp_blocker_packed` with a shadow cache: the
+    triangle ``last`` (the previous blocker of the same receiver, or -1) is tried
+    first, by the same test the walk applies, and is the answer when it blocks.
+    Neighbouring rays from one vertex are mostly blocked by the same triangle, and a
+    blocked ray then costs one test instead of a walk."""
+    if last >= 0:
+        t = ray_triangle_packed(ox, oy, oz, dx, dy, dz, b_data, last)
+        if t > t_min and t < t_max:
+            return last
+    return bsp_blocker_packed(ox, oy, oz, dx, dy, dz, t_min, t_max, b_plane, b_link, b_tris, b_data)
 
 
 @njit
