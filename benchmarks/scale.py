@@ -545,6 +545,19 @@ def targets(rows: list[dict], ex: dict) -> dict:
     }
 
 
+def _cpu_model() -> str | None:
+    """The processor's name (/proc/cpuinfo): sessions run on different machines, whose
+    speeds differ by several times."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return None
+
+
 def main(argv=None) -> int:
     if argv is None and len(sys.argv) > 1 and sys.argv[1] == "--child":
         a = sys.argv[2:]
@@ -618,7 +631,7 @@ def main(argv=None) -> int:
                  for p in ("radiosity_usd/solver.py", "radiosity_usd/kernels/shoot.py", "radiosity_usd/budget.py",
                            "radiosity_usd/accel.py", "radiosity_usd/io/usd_writer.py")},
         "started_utc": started_utc,
-        "machine": {"cpus": os.cpu_count(), "loadavg_at_end": os.getloadavg()},
+        "machine": {"cpus": os.cpu_count(), "cpu_model": _cpu_model(), "loadavg_at_end": os.getloadavg()},
         "rows": rows,
         "exponents_vs_output_vertices": ex,
         "estimate_vs_measured": estimate_errors(rows),

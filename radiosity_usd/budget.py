@@ -112,18 +112,21 @@ VERTICES_PER_ESTIMATED_ELEMENT = 0.36
 @dataclass(frozen=True)
 class TimeModel:
     """Constants of :func:`estimate_bake_time`: seconds on the 2-core development
-    machine with both numba threads (fitted as described in docs/scale.md; the
-    machine is shared, so expect tens of percent either way)."""
+    machine with both numba threads.  The per-unit costs (read, meshing, BSP, rays,
+    write) were refitted on 2026-12-14 to series J and K of docs/scale.md (an Intel
+    Xeon of the Sapphire Rapids family, 2 vCPUs); earlier sessions' machines were 2 to
+    5 times slower, and the estimate is that much off on them.  The machine is
+    shared, so expect tens of percent either way."""
 
-    read_s: float = 0.1
+    read_s: float = 0.05
     """Reading the stage: a fixed part (USD, materials) ..."""
-    read_polygon_s: float = 2.0e-4
+    read_polygon_s: float = 4.0e-5
     """... plus this per input polygon."""
-    mesh_element_s: float = 2.0e-5
+    mesh_element_s: float = 4.5e-6
     """Receiver meshing (bisection, vertex split, textures), per estimated element."""
-    bsp_s: float = 1.8e-5
+    bsp_s: float = 8.0e-6
     """BSP build, per ``T log2 T`` occluder triangles."""
-    ray_s: float = 1.2e-6
+    ray_s: float = 2.2e-7
     """One visibility ray with its form factor among 1000 occluder triangles (wall clock, 2 threads)."""
     ray_exponent: float = 0.8
     """Ray cost grows as (triangles / 1000) ** ray_exponent (docs/visibility.md)."""
@@ -132,7 +135,7 @@ class TimeModel:
     none, near ones descend into its children."""
     shot_element_s: float = 5.0e-8
     """The Python loop around the kernel per shot (patch powers, gather), per element."""
-    write_vertex_s: float = 2.0e-6
+    write_vertex_s: float = 4.0e-7
     """Writing the layer (mesh_bakes, USD arrays, save), per vertex."""
     record_factor: float = 2.0
     """A recorded shot (solver.ShotRows: rays to up to four points per subsource) costs
