@@ -192,3 +192,24 @@ def test_one_walk_for_all_leaves_lists_every_leafs_occluders():
             assert set(cand[:k]) <= set(pre[:n_pre])
             checked += hits > 0
     assert checked > 20  # most leaves had occluders to clip
+
+
+def test_stack_work_is_make_work_in_the_stack_frame():
+    """kernels/shoot.clip_penumbrae takes the clip's scratch from stack_work: the same
+    buffers, in number, shape and dtype, as make_work's heap set."""
+    from numba import njit
+
+    from radiosity_usd.kernels.shadow_clip import stack_work
+
+    @njit
+    def copies():
+        w = stack_work()
+        return (w[0].copy(), w[1].copy(), w[2].copy(), w[3].copy(), w[4].copy(), w[5].copy(), w[6].copy(),
+                w[7].copy(), w[8].copy(), w[9].copy(), w[10].copy(), w[11].copy(), w[12].copy(), w[13].copy(),
+                w[14].copy(), len(w))
+
+    *stacked, n = copies()
+    heap = make_work()
+    assert n == len(heap) == len(stacked)
+    for i, (a, b) in enumerate(zip(stacked, heap)):
+        assert (a.shape, a.dtype) == (b.shape, b.dtype), f"buffer {i}"

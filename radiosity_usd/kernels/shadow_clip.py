@@ -22,8 +22,10 @@ import math
 
 import numpy as np
 
+from numba import carray
+
 from ._jit import njit
-from .bsp import SLAB_REL_TOL
+from .bsp import SLAB_REL_TOL, _stack_f64, _stack_i32, _stack_i64
 from .formfactor import point_polygon_form_factor
 
 #: candidate occluders one tetrahedron may collect; more: the caller falls back
@@ -589,9 +591,9 @@ def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane,
 def make_work(fragments=MAX_FRAGMENTS):
     """Scratch buffers of :func:`visible_form_factor` (one set per thread) for up to
     ``fragments`` visible fragments (the two fragment buffers are 98 kB each at
-    MAX_FRAGMENTS: a kernel that may not clip asks for 1).
-    :func:`radiosity_usd.kernels.shoot.clip_penumbrae` lays out the same tuple in
-    its stack frame: change both together."""
+    MAX_FRAGMENTS: a kernel that may not clip asks for 1).  :func:`stack_work` is
+    the same tuple in a kernel's stack frame (tests/test_shadow_clip.py checks that
+    the two agree)."""
     return (np.empty(128, np.int64), np.empty(MAX_CANDIDATES, np.int32), np.empty((6, 3)), np.empty((5, 4)),
             np.empty((16, 3)), np.empty((16, 3)),
             np.empty((fragments, FRAGMENT_VERTICES, 2)), np.empty(fragments, np.int32),
@@ -599,3 +601,30 @@ def make_work(fragments=MAX_FRAGMENTS):
             np.empty((16, 2)), np.empty((FRAGMENT_VERTICES, 2)), np.empty((FRAGMENT_VERTICES, 2)),
             np.empty((FRAGMENT_VERTICES, 3)),
             np.empty((FRAGMENT_VERTICES + 1, 3)))
+
+
+#: slot counts of :func:`stack_work` (the stack intrinsics take literals)
+FRAGMENT_SLOTS = MAX_FRAGMENTS * FRAGMENT_VERTICES * 2
+FV2_SLOTS = FRAGMENT_VERTICES * 2
+FV3_SLOTS = FRAGMENT_VERTICES * 3
+FV3P_SLOTS = FV3_SLOTS + 3
+
+
+@njit(inline="always")
+def stack_work():
+    """:func:`make_work`'s tuple (``MAX_FRAGMENTS`` fragments, about 220 kB) in the
+    caller's stack frame: a kernel that clips per vertex calls it in its loop body,
+    where a heap set per vertex would cost more than many clips.  Inlined into the
+    caller (numba IR), so the slots are the caller's; they are freed when it returns,
+    so never return them."""
+    return (carray(_stack_i64(128), 128), carray(_stack_i32(MAX_CANDIDATES), MAX_CANDIDATES),
+            carray(_stack_f64(18), (6, 3)), carray(_stack_f64(20), (5, 4)),
+            carray(_stack_f64(48), (16, 3)), carray(_stack_f64(48), (16, 3)),
+            carray(_stack_f64(FRAGMENT_SLOTS), (MAX_FRAGMENTS, FRAGMENT_VERTICES, 2)),
+            carray(_stack_i32(MAX_FRAGMENTS), MAX_FRAGMENTS),
+            carray(_stack_f64(FRAGMENT_SLOTS), (MAX_FRAGMENTS, FRAGMENT_VERTICES, 2)),
+            carray(_stack_i32(MAX_FRAGMENTS), MAX_FRAGMENTS),
+            carray(_stack_f64(32), (16, 2)), carray(_stack_f64(FV2_SLOTS), (FRAGMENT_VERTICES, 2)),
+            carray(_stack_f64(FV2_SLOTS), (FRAGMENT_VERTICES, 2)),
+            carray(_stack_f64(FV3_SLOTS), (FRAGMENT_VERTICES, 3)),
+            carray(_stack_f64(FV3P_SLOTS), (FRAGMENT_VERTICES + 1, 3)))

@@ -18,11 +18,10 @@ import numpy as np
 from numba import carray
 
 from ._jit import njit, pjit, prange
-from .bsp import _stack_f64, _stack_i32, _stack_i64, bsp_blocker_packed, bsp_occluded_packed, ray_triangle_packed
+from .bsp import _stack_f64, _stack_i32, bsp_blocker_packed, bsp_occluded_packed, ray_triangle_packed
 from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
-from .shadow_clip import NEAR_REL, cull_hidden, region_occluders, visible_form_factor_among
-from .shadow_clip import FRAGMENT_VERTICES, MAX_CANDIDATES, MAX_FRAGMENTS
+from .shadow_clip import NEAR_REL, cull_hidden, region_occluders, stack_work, visible_form_factor_among
 
 #: largest subsource elongation, thesis §3.4 ("aspect ratio between 1/2 and 2"): a
 #: triangle's L^2 / 2A (longest edge over the height on it) is (r^2 + 1) / r for the
@@ -36,10 +35,6 @@ STACK = 256
 #: polygon work array, and a vertex's leaf subsources before they spill to the heap
 WORK_SLOTS = MAX_POLY * 3
 LEAF_SLOTS = 1024
-FRAGMENT_SLOTS = MAX_FRAGMENTS * FRAGMENT_VERTICES * 2
-FV2_SLOTS = FRAGMENT_VERTICES * 2
-FV3_SLOTS = FRAGMENT_VERTICES * 3
-FV3P_SLOTS = FV3_SLOTS + 3
 
 #: vertices per work item of shoot_hemicubes (one hemicube at a time over a block)
 VERTEX_BLOCK = 64
@@ -1077,17 +1072,7 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
         if rho_lum <= 0.0:
             continue  # black: receives nothing whatever it sees
         # scratch in the thread's stack frame (about 220 kB), not on the heap per vertex
-        work = (carray(_stack_i64(128), 128), carray(_stack_i32(MAX_CANDIDATES), MAX_CANDIDATES),
-                carray(_stack_f64(18), (6, 3)), carray(_stack_f64(20), (5, 4)),
-                carray(_stack_f64(48), (16, 3)), carray(_stack_f64(48), (16, 3)),
-                carray(_stack_f64(FRAGMENT_SLOTS), (MAX_FRAGMENTS, FRAGMENT_VERTICES, 2)),
-                carray(_stack_i32(MAX_FRAGMENTS), MAX_FRAGMENTS),
-                carray(_stack_f64(FRAGMENT_SLOTS), (MAX_FRAGMENTS, FRAGMENT_VERTICES, 2)),
-                carray(_stack_i32(MAX_FRAGMENTS), MAX_FRAGMENTS),
-                carray(_stack_f64(32), (16, 2)), carray(_stack_f64(FV2_SLOTS), (FRAGMENT_VERTICES, 2)),
-                carray(_stack_f64(FV2_SLOTS), (FRAGMENT_VERTICES, 2)),
-                carray(_stack_f64(FV3_SLOTS), (FRAGMENT_VERTICES, 3)),
-                carray(_stack_f64(FV3P_SLOTS), (FRAGMENT_VERTICES + 1, 3)))
+        work = stack_work()
         pre = carray(_stack_i32(REGION_CANDIDATES), REGION_CANDIDATES)
         outside = carray(_stack_i32(REGION_CANDIDATES), REGION_CANDIDATES)
         hull = carray(_stack_f64(48), (16, 3))
