@@ -4,7 +4,9 @@ radiosity_usd/budget.py, one child process per point.
     python benchmarks/memory_model.py [--quick]
 
 Prints JSON per point (scene, max edge, estimated and actual elements,
-estimated and measured extra bytes, relative error) and a summary line.
+estimated and measured extra bytes, relative error) and a summary line.  The bakes
+stop after 3 shots, before any shot is recorded, so they measure the meshes' part of
+the estimate (``mesh_bytes``); benchmarks/scale.py measures the whole of it.
 """
 
 from __future__ import annotations
@@ -28,8 +30,9 @@ est = estimate_bake_memory(scene, settings.resolved(scene))
 base = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
 sol = solve(scene, settings)
 peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024
+assert sol.stats["recorded_shots"] == 0
 print(json.dumps({"estimated_elements": est["elements"], "elements": sol.mesh.n_elements,
-                  "vertices": sol.mesh.n_vertices, "estimated_bytes": est["bytes"], "measured_bytes": peak - base}))
+                  "vertices": sol.mesh.n_vertices, "estimated_bytes": est["mesh_bytes"], "measured_bytes": peak - base}))
 """
 
 POINTS = [

@@ -28,10 +28,17 @@ from .errors import SolverError
 from .meshing import LUMINANCE, estimate_elements, face_max_edges
 from .scene import FACE_KIND_LIGHT
 
-#: resident bytes per element the mesher's upper-bound estimate predicts (fitted)
-BYTES_PER_ESTIMATED_ELEMENT = 1300
+#: resident bytes per element the mesher's upper-bound estimate predicts (fitted on the
+#: scale room at 12k to 897k output vertices, 2026-12-14, and benchmarks/memory_model.py)
+BYTES_PER_ESTIMATED_ELEMENT = 950
 #: resident bytes a bake needs whatever its size (kernels loaded from the cache, buffers)
 FIXED_BYTES = 20 << 20
+#: bytes of recorded shots (solver.ShotRows) per vertex that receives the reflectors'
+#: shots (the coarse mesh's in a two-level bake), at most SHOT_ROWS_BYTES together: 13
+#: per row entry, 1,000 entries (measured at the end of full bakes: the Cornell box 389,
+#: the furniture room 735 when its rows filled the budget, the scale room 580 to 950,
+#: the thesis room 1,032; docs/scale.md)
+ROW_BYTES_PER_RECEIVER = 13_000
 #: the bake may plan to use at most this share of the available memory
 USABLE_SHARE = 0.8
 #: environment variable capping the memory a bake may plan to use (bytes; "2G", "500M" too)
@@ -39,12 +46,48 @@ MEMORY_LIMIT_ENV = "RADIOSITY_USD_MEMORY_LIMIT"
 
 
 def estimate_bake_memory(scene, settings) -> dict:
-    """{"elements": predicted upper bound, "bytes": extra resident memory} for ``settings``
-    (resolved :class:`~radiosity_usd.solver.Settings`)."""
+    """{"elements": predicted upper bound of the output mesh's, "bytes": extra resident
+    memory} for ``settings`` (resolved :class:`~radiosity_usd.solver.Settings`): every
+    mesh's elements (a two-level bake's coarse mesh too) at ``BYTES_PER_ESTIMATED_ELEMENT``,
+    and the recorded shots at ``ROW_BYTES_PER_RECEIVER`` per vertex that receives the
+    reflectors' shots, at most the solver's ``SHOT_ROWS_BYTES``."""
+    from .solver import SHOT_ROWS_BYTES
+
+    elements, elements_c = _mesh_elements(scene, settings)
+    receivers = VERTICES_PER_ESTIMATED_ELEMENT * (elements_c if elements_c is not None else elements)
+    rows = int(min(max(SHOT_ROWS_BYTES, 0), ROW_BYTES_PER_RECEIVER * receivers))
+    mesh = int(FIXED_BYTES + BYTES_PER_ESTIMATED_ELEMENT * (elements + (elements_c or 0.0)))
+    return {"elements": int(elements), "bytes": mesh + rows, "mesh_bytes": mesh, "rows_bytes": rows}
+
+
+def shot_rows_budget(available: int | None = None) -> int:
+    """Bytes the recorded shots (solver.ShotRows) may keep: ``SHOT_ROWS_BYTES``, less when
+    memory is short: at most half of ``USABLE_SHARE`` of ``available`` (default
+    :func:`available_memory` now), as a recording briefly holds twice its rows.  The
+    recordings are a cache: a shot that finds none casts its rays (the answer differs
+    by the visibility sampling only, docs/scale.md)."""
+    from .solver import SHOT_ROWS_BYTES
+
+    if available is None:
+        available = available_memory()
+    if available is None:
+        return SHOT_ROWS_BYTES
+    return int(max(0, min(SHOT_ROWS_BYTES, 0.5 * USABLE_SHARE * available)))
+
+
+def _mesh_elements(scene, settings):
+    """``(output elements, coarse elements or None)``: the mesher's estimates of the
+    output mesh and, in a two-level bake, of the coarse mesh (settings resolved)."""
+    from .solver import two_level
+
     h = face_max_edges(scene, settings.max_edge, max_subsource_power=settings.max_subsource_power,
                        min_area=settings.area_threshold)
-    elements = estimate_elements(scene, h)
-    return {"elements": int(elements), "bytes": int(FIXED_BYTES + BYTES_PER_ESTIMATED_ELEMENT * elements)}
+    elements = float(estimate_elements(scene, h))
+    if not two_level(settings):
+        return elements, None
+    hc = face_max_edges(scene, settings.indirect_max_edge, max_subsource_power=settings.max_subsource_power,
+                        min_area=settings.area_threshold)
+    return elements, float(estimate_elements(scene, np.maximum(hc, h)))
 
 
 def _parse_bytes(text: str) -> int:
@@ -85,13 +128,17 @@ def available_memory() -> int | None:
 
 
 def check_memory(scene, settings, *, where: str = "") -> dict:
-    """Raise SolverError when the estimate exceeds the usable memory; returns the estimate
-    with ``available`` (bytes or None) added."""
+    """Raise SolverError when the meshes' estimate exceeds the usable memory; returns the
+    estimate with ``available`` (bytes or None) added and the recorded shots' part cut to
+    what :func:`shot_rows_budget` leaves them (they are a cache, never the reason to stop)."""
     est = estimate_bake_memory(scene, settings)
     avail = available_memory()
     est["available"] = avail
-    if avail is not None and est["bytes"] > USABLE_SHARE * avail:
-        factor = math.sqrt(est["bytes"] / max(USABLE_SHARE * avail - FIXED_BYTES, 1.0))
+    if avail is not None:
+        est["rows_bytes"] = min(est["rows_bytes"], shot_rows_budget(max(0, avail - est["mesh_bytes"])))
+        est["bytes"] = est["mesh_bytes"] + est["rows_bytes"]
+    if avail is not None and est["mesh_bytes"] > USABLE_SHARE * avail:
+        factor = math.sqrt(est["mesh_bytes"] / max(USABLE_SHARE * avail - FIXED_BYTES, 1.0))
         prefix = f"{where}: " if where else ""
         raise SolverError(
             f"{prefix}the bake would need about {est['bytes'] / 2**30:.2f} GiB ({est['elements']:,} elements) "
@@ -298,12 +345,9 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
     and meshes both.  Returns every term (seconds) and
     ``seconds``, their sum.
     """
-    from .solver import two_level
     from .twolevel import coarse_subsource_edge, direct_shots
 
-    h = face_max_edges(scene, settings.max_edge, max_subsource_power=settings.max_subsource_power,
-                       min_area=settings.area_threshold)
-    elements = float(estimate_elements(scene, h))
+    elements, elements_c = _mesh_elements(scene, settings)
     vertices = VERTICES_PER_ESTIMATED_ELEMENT * elements
     light = scene.face_kind[scene.triangle_face] == FACE_KIND_LIGHT
     T = float(np.count_nonzero(~light))
@@ -315,7 +359,7 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
     per_shot = rays_per_shot * ray + model.shot_element_s * elements
     mesh_elements = elements
     extra = {}
-    if not two_level(settings):
+    if elements_c is None:
         n_emit, k_emit, _, k_refl = shot_subsources(scene, settings, model)
         n_emit = min(n_emit, n_shots)
         shoot_s = (model.rays_per_pair * vertices * k_emit * ray + n_emit * model.shot_element_s * elements
@@ -325,9 +369,6 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
     else:
         coarse = replace(settings, max_edge=settings.indirect_max_edge,
                          max_subsource_edge=coarse_subsource_edge(settings))
-        hc = face_max_edges(scene, coarse.max_edge, max_subsource_power=settings.max_subsource_power,
-                            min_area=settings.area_threshold)
-        elements_c = float(estimate_elements(scene, np.maximum(hc, h)))
         vertices_c = VERTICES_PER_ESTIMATED_ELEMENT * elements_c
         dset, min_subs = direct_shots(settings)
         n_emit, k_emit, _, _ = shot_subsources(scene, dset, model)

@@ -28,6 +28,7 @@ from dataclasses import asdict, dataclass, field
 import numpy as np
 
 from .accel import BSPTree, ConvexParts, build_bsp
+from .budget import shot_rows_budget
 from .errors import SolverError
 from .kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
 from .kernels.shoot import (MAX_VIS, PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae,
@@ -227,8 +228,9 @@ class ShotRows:
     not) and serves every shot whose subsources are nodes of it: all shots but
     those whose power cut a node further (``max_subsource_power``).
     At most ``budget`` bytes are kept (and while recording, at most twice that);
-    patches that do not fit shoot as before.  The memory estimate (budget.py) does
-    not count them.
+    patches that do not fit shoot as before.  The memory estimate (budget.py) counts
+    them (``ROW_BYTES_PER_RECEIVER``), and the budget shrinks when memory is short
+    (``budget.shot_rows_budget``).
     """
 
     def __init__(self, budget: int):
@@ -506,7 +508,8 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
       (by power: none carries more than its share).
 
     ``shot_rows_bytes``: memory for the recorded shots of patches that shoot
-    again (:class:`ShotRows`; default ``SHOT_ROWS_BYTES``); 0 casts every shot's rays anew.
+    again (:class:`ShotRows`; default :func:`radiosity_usd.budget.shot_rows_budget`,
+    ``SHOT_ROWS_BYTES`` unless memory is short); 0 casts every shot's rays anew.
 
     ``ray_origin``: where a subsource's visibility ray starts, ``"power"`` (default)
     the centroid of its unshot power (:func:`node_ray_origins`), ``"centroid"`` its
@@ -593,7 +596,7 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     t_vis = 0.0
     t_penumbra = 0.0
     if shot_rows_bytes is None:
-        shot_rows_bytes = SHOT_ROWS_BYTES
+        shot_rows_bytes = shot_rows_budget()  # SHOT_ROWS_BYTES unless memory is short
     cache = ShotRows(shot_rows_bytes) if shot_rows_bytes > 0 else None
     patch_shots = np.zeros(len(patch_start), np.int64)
     vis_w = np.zeros((mesh.node_area.shape[0], MAX_VIS)) if cache is not None else None

@@ -175,3 +175,38 @@ def test_two_level_estimate_shoots_the_lights_fine_and_the_rest_coarse(thesis):
     # the shots after the lights cost what the coarse mesh's do, the lights what the fine mesh's do
     assert coarse["shoot_s"] < two["shoot_s"] < one["shoot_s"] / 4
     assert two["direct_s"] < two["shoot_s"]
+
+
+def test_memory_estimate_counts_the_recorded_shots_within_their_budget(thesis, monkeypatch):
+    """bytes = the meshes' part + the recordings' part; the recordings' part grows with
+    the vertices that receive the reflectors' shots, up to SHOT_ROWS_BYTES."""
+    s = Settings(max_edge=0.3).resolved(thesis)
+    est = budget.estimate_bake_memory(thesis, s)
+    assert est["bytes"] == est["mesh_bytes"] + est["rows_bytes"]
+    vertices = budget.VERTICES_PER_ESTIMATED_ELEMENT * est["elements"]  # one level: every vertex receives
+    assert est["rows_bytes"] == pytest.approx(min(solver.SHOT_ROWS_BYTES, budget.ROW_BYTES_PER_RECEIVER * vertices),
+                                              rel=1e-6)
+    assert est["mesh_bytes"] == pytest.approx(budget.FIXED_BYTES + budget.BYTES_PER_ESTIMATED_ELEMENT
+                                              * est["elements"], rel=1e-6)
+    monkeypatch.setattr(solver, "SHOT_ROWS_BYTES", 1000)
+    assert budget.estimate_bake_memory(thesis, s)["rows_bytes"] == 1000
+
+
+def test_short_memory_shrinks_the_recordings_and_never_stops_a_bake_for_them(thesis, monkeypatch):
+    s = Settings(max_edge=0.3).resolved(thesis)
+    est = budget.estimate_bake_memory(thesis, s)
+    assert est["rows_bytes"] > 0
+    # usable memory a little above the meshes' part, far below meshes + recordings
+    limit = int(1.02 * est["mesh_bytes"] / budget.USABLE_SHARE)
+    monkeypatch.setattr(budget, "available_memory", lambda: limit)
+    checked = budget.check_memory(thesis, s)  # does not raise
+    assert checked["rows_bytes"] == min(est["rows_bytes"], budget.shot_rows_budget(limit - est["mesh_bytes"]))
+    assert checked["rows_bytes"] < est["rows_bytes"]
+    assert budget.shot_rows_budget(limit) == int(min(solver.SHOT_ROWS_BYTES, 0.5 * budget.USABLE_SHARE * limit))
+    assert budget.shot_rows_budget(10**15) == solver.SHOT_ROWS_BYTES
+    # the solver's recordings keep within the budget it finds
+    monkeypatch.setattr(budget, "available_memory", lambda: 3_000_000)
+    monkeypatch.setattr(solver, "shot_rows_budget", budget.shot_rows_budget)
+    sol = solver.solve(thesis, Settings(max_edge=0.5, max_shots=60))
+    assert 0 < sol.stats["recorded_shots"]
+    assert sol.stats["shot_rows_peak_bytes"] <= budget.shot_rows_budget() == 1_200_000
