@@ -160,10 +160,10 @@ VERTICES_PER_ESTIMATED_ELEMENT = 0.36
 class TimeModel:
     """Constants of :func:`estimate_bake_time`: seconds on the 2-core development
     machine with both numba threads.  The per-unit costs (read, meshing, BSP, rays,
-    write) were refitted on 2026-12-14 to series J and K of docs/scale.md (an Intel
-    Xeon of the Sapphire Rapids family, 2 vCPUs); earlier sessions' machines were 2 to
-    5 times slower, and the estimate is that much off on them.  The machine is
-    shared, so expect tens of percent either way."""
+    write) were refitted on 2026-12-14 to series J and K of docs/scale.md (2 vCPUs of
+    an Intel Xeon with AVX-512 and AMX, reported as "Intel(R) Xeon(R) Processor");
+    earlier sessions' machines were 2 to 5 times slower, and the estimate is that
+    much low on them.  The machine is shared, so expect tens of percent either way."""
 
     read_s: float = 0.05
     """Reading the stage: a fixed part (USD, materials) ..."""
