@@ -32,8 +32,8 @@ from .budget import shot_rows_budget
 from .errors import SolverError
 from .kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
 from .kernels.shoot import (MAX_VIS, PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae,
-                            count_front, flag_neighbours, gather_to_elements, node_ray_origins, node_unshot,
-                            record_rows, refine_penumbrae, row_lengths, select_subsources, shoot,
+                            count_front, flag_neighbours, gather_blocks, gather_to_elements, node_ray_origins, node_unshot,
+                            record_blocks, record_rows, refine_penumbrae, row_lengths, select_subsources, shoot,
                             shoot_hemicubes, shoot_rows, vis_weights)
 from .meshing import LUMINANCE, ReceiverMesh, build_receiver_mesh
 from .scene import FACE_KIND_LIGHT, Scene
@@ -58,6 +58,11 @@ HEMICUBE_BATCH_BYTES = 64 << 20
 #: memory the recorded rows of repeated shots may take (bytes, 13 per entry):
 #: :class:`ShotRows`
 SHOT_ROWS_BYTES = 256 << 20
+
+#: vertices per block of a recording in one walk (:meth:`ShotRows._record_once`), and
+#: the room per vertex of a block's first slice beyond the recorded cut's nodes
+RECORD_BLOCK = 64
+RECORD_ROOM = 64
 
 #: a patch's shots are recorded from its shot with this many before it on
 #: (:class:`ShotRows`; a recording casts about four times a shot's rays)
@@ -273,8 +278,11 @@ class ShotRows:
         walk = (mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points, mesh.node_normal,
                 mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count,
                 mesh.node_children, geo, kg, near2, settings.ray_epsilon)
-        row_lengths(*walk, self._len)
         V = mesh.n_vertices
+        rows = self._record_once(p, walk, packed, rays, V, kg, geo)
+        if rows is not False:
+            return rows
+        row_lengths(*walk, self._len)
         # the recording's full-size rows must fit beside those kept (at most twice
         # the budget together with its kept copy)
         if self.used + 13 * int(self._len.sum()) + 8 * (V + 1) > self.budget:
@@ -287,18 +295,54 @@ class ShotRows:
         self.rays += int(rays.sum())
         return self.store(p, start, node, ff, vis, geo)
 
+    def _record_once(self, p, walk, packed, rays, V, kg, geo):
+        """The recording in one walk (:func:`record_blocks`): blocks of ``RECORD_BLOCK``
+        vertices write their kept entries into slices of room for ``kg + RECORD_ROOM``
+        per vertex, a block that overflows is recorded again with four times the room, and
+        the slices are gathered into the rows.  The same rows as :func:`record_rows`
+        and :meth:`store`.  False when the slices do not fit beside the rows kept (the
+        caller then records with the rows' lengths first: nothing kept, rays perhaps
+        cast); the rows fit whenever the slices do."""
+        block = RECORD_BLOCK
+        blocks = np.arange((V + block - 1) // block, dtype=np.int64)
+        cap = block * max(1, kg + RECORD_ROOM)
+        row_len = np.zeros(V, np.int64)
+        parts = []
+        slabs = 0  # entries of room in the slices so far (they hold every kept entry in the end)
+        while blocks.size:
+            slabs += blocks.size * cap
+            if self.used + 13 * slabs + 16 * (V + 1) > self.budget:
+                return False
+            slab = (np.empty(blocks.size * cap, np.int32), np.empty(blocks.size * cap), np.empty(blocks.size * cap, np.uint8))
+            fill = np.empty(blocks.size, np.int64)
+            record_blocks(*walk, *packed, blocks, block, cap, *slab, row_len, fill, rays)
+            parts.append((blocks, cap, fill, slab))
+            blocks = blocks[fill < 0]
+            cap *= 4
+        start = np.zeros(V + 1, np.int64)
+        np.cumsum(row_len, out=start[1:])
+        n = int(start[-1])
+        node, ff, vis = np.empty(n, np.int32), np.empty(n), np.empty(n, np.uint8)
+        for b, c, f, sl in parts:
+            gather_blocks(b, block, c, f, *sl, start, node, ff, vis)
+        self.rays += int(rays.sum())
+        e = (start, node, ff, geo.copy(), vis)
+        return self._keep(p, e)
+
+    def _keep(self, p: int, e: tuple):
+        self.rows[p] = e
+        self.used += sum(a.nbytes for a in e)
+        self.peak = max(self.peak, self.used)
+        self.recorded += 1
+        return e
+
     def store(self, p: int, start: np.ndarray, node: np.ndarray, ff: np.ndarray, vis: np.ndarray,
               subs: np.ndarray):
         """Keep patch ``p``'s rows without the entries the vertex sees nothing of."""
         keep = vis != 0
         cs = np.zeros(len(vis) + 1, np.int64)
         np.cumsum(keep, out=cs[1:])
-        e = (cs[start], node[keep], ff[keep], subs.copy(), vis[keep])
-        self.rows[p] = e
-        self.used += sum(a.nbytes for a in e)
-        self.peak = max(self.peak, self.used)
-        self.recorded += 1
-        return e
+        return self._keep(p, (cs[start], node[keep], ff[keep], subs.copy(), vis[keep]))
 
 
 def _occluding(scene: Scene) -> np.ndarray:

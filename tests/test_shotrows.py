@@ -187,3 +187,54 @@ def test_a_uniform_light_clipped_whole_gives_the_subsources_answer(monkeypatch):
     assert err < 1e-9
     lw, lp = whole.radiosity @ LUMINANCE, pieces.radiosity @ LUMINANCE
     assert np.max(np.abs(lw - lp)) < 1e-9 * lp.max()
+
+
+def test_one_walk_recordings_are_the_rows_of_two_walks(monkeypatch):
+    """ShotRows records in one walk (kernels/shoot.record_blocks: blocks of vertices into
+    slices, a block that overflows again with more room); with the slices too large for
+    the budget it counts the rows' lengths first (row_lengths, record_rows, store).  Both
+    give the same rows, bit for bit, and cast the same rays."""
+    from radiosity_usd.kernels import shoot as kshoot
+
+    scene = blocker_room()
+    mesh, settings = _mesh(scene, 0.25)
+    packed = build_occluders(scene).packed()
+    near2 = settings.near_distance ** 2
+    V = mesh.n_vertices
+    ones = np.ones((mesh.node_area.shape[0], 3))
+    geo = np.empty(mesh.node_area.shape[0], np.int32)
+    calls = []
+    real = solver.record_blocks
+    monkeypatch.setattr(solver, "record_blocks", lambda *a: (calls.append(a[-6].size), real(*a)))
+    n_patches = 0
+    for p in range(len(mesh.patch_roots)):
+        k = select_subsources(mesh.patch_roots[p], mesh.node_area, mesh.node_edge, ones, mesh.node_child_start,
+                              mesh.node_child_count, mesh.node_children, LUMINANCE, np.inf,
+                              settings.max_subsource_edge, geo)
+        subs = geo[:k].copy()
+        got = []
+        for room, budget in ((solver.RECORD_ROOM, 1 << 30), (-10**9, 1 << 30), (solver.RECORD_ROOM, None)):
+            monkeypatch.setattr(solver, "RECORD_ROOM", room)
+            calls.clear()
+            if budget is None:  # room for the full rows, not for the slices: the two-walk path
+                lens = np.zeros(V, np.int64)
+                kshoot.row_lengths(mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points,
+                                   mesh.node_normal, mesh.node_centroid, mesh.node_area, mesh.node_child_start,
+                                   mesh.node_child_count, mesh.node_children, subs, k, near2, settings.ray_epsilon,
+                                   lens)
+                budget = 13 * int(lens.sum()) + 8 * (V + 1) + 1000
+                assert budget < 13 * V * max(1, k + solver.RECORD_ROOM)  # the slices do not fit
+            cache = solver.ShotRows(budget)
+            rays = np.zeros(V, np.int64)
+            e = cache.record(p, mesh, subs, settings, near2, packed, rays)
+            assert e is not None
+            got.append((e, rays.copy(), cache.rays, len(calls)))
+        monkeypatch.setattr(solver, "RECORD_ROOM", 64)
+        (a, ra, na, ca), (b, rb, nb, cb), (c, rc, nc, cc) = got
+        for x, y in ((a, b), (a, c)):
+            for u, w in zip(x, y):
+                assert u.dtype == w.dtype and np.array_equal(u, w)
+        assert np.array_equal(ra, rb) and np.array_equal(ra, rc) and na == nb == nc
+        assert ca == 1 and cb > 1 and cc == 0  # one walk; retried blocks; lengths first
+        n_patches += a[1].size > 0
+    assert n_patches >= 3

@@ -304,6 +304,45 @@ def row_lengths(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
         out[v] = k
 
 
+@njit
+def _record_vertex(px, py, pz, nx, ny, nz, node_pts, node_nrm, node_cen, node_area, node_child_start,
+                   node_child_count, node_children, subs, n_subs, near2, eps_len, b_plane, b_link, b_tris, b_data,
+                   row_node, row_ff, row_vis, j, end, keep_all):
+    """Vertex p's recorded row (:func:`record_rows`) written from entry ``j`` on, before
+    ``end``; with ``keep_all`` False only the entries with a visible point.  Returns
+    (the next entry, or -1 when the row does not fit before ``end``; the rays cast)."""
+    work = carray(_stack_f64(WORK_SLOTS), (MAX_POLY, 3))
+    poly = carray(_stack_f64(9), (3, 3))
+    stack = carray(_stack_i32(STACK), STACK)
+    pts = carray(_stack_i32(MAX_VIS), MAX_VIS)
+    leaves, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
+                               node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack,
+                               carray(_stack_i32(LEAF_SLOTS), LEAF_SLOTS))
+    nr = 0
+    last = -1  # shadow cache (_cached_blocker)
+    for li in range(k):
+        n = leaves[li]
+        m = vis_points(n, node_child_start, node_child_count, node_children, pts)
+        bits = 0
+        for i in range(m):
+            q = pts[i]
+            nr += 1
+            hit = _segment_blocker(node_cen[q, 0], node_cen[q, 1], node_cen[q, 2], px, py, pz, eps_len, last,
+                                   b_plane, b_link, b_tris, b_data)
+            if hit >= 0:
+                last = hit
+            else:
+                bits |= 1 << i
+        if bits or keep_all:
+            if j >= end:
+                return -1, nr
+            row_node[j] = n
+            row_vis[j] = bits
+            row_ff[j] = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work) if bits else 0.0
+            j += 1
+    return j, nr
+
+
 @pjit
 def record_rows(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
                 node_children, subs, n_subs, near2, eps_len, b_plane, b_link, b_tris, b_data,
@@ -318,36 +357,62 @@ def record_rows(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
         rays[v] = 0
         if not vrecv[v]:
             continue
-        work = carray(_stack_f64(WORK_SLOTS), (MAX_POLY, 3))
-        poly = carray(_stack_f64(9), (3, 3))
-        stack = carray(_stack_i32(STACK), STACK)
-        pts = carray(_stack_i32(MAX_VIS), MAX_VIS)
-        px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
-        nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
-        leaves, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
-                                   node_child_count, node_children, px, py, pz, nx, ny, nz, near2, eps_len, stack,
-                                   carray(_stack_i32(LEAF_SLOTS), LEAF_SLOTS))
-        j = row_start[v]
-        nr = 0
-        last = -1  # shadow cache (_cached_blocker)
-        for li in range(k):
-            n = leaves[li]
-            m = vis_points(n, node_child_start, node_child_count, node_children, pts)
-            bits = 0
-            for i in range(m):
-                q = pts[i]
-                nr += 1
-                hit = _segment_blocker(node_cen[q, 0], node_cen[q, 1], node_cen[q, 2], px, py, pz, eps_len, last,
-                                       b_plane, b_link, b_tris, b_data)
-                if hit >= 0:
-                    last = hit
-                else:
-                    bits |= 1 << i
-            row_node[j] = n
-            row_vis[j] = bits
-            row_ff[j] = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work) if bits else 0.0
-            j += 1
+        _, nr = _record_vertex(vpos[v, 0], vpos[v, 1], vpos[v, 2], vnrm[v, 0], vnrm[v, 1], vnrm[v, 2],
+                               node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
+                               node_children, subs, n_subs, near2, eps_len, b_plane, b_link, b_tris, b_data,
+                               row_node, row_ff, row_vis, row_start[v], row_start[v + 1], True)
         rays[v] = nr
+
+
+@pjit
+def record_blocks(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
+                  node_children, subs, n_subs, near2, eps_len, b_plane, b_link, b_tris, b_data,
+                  blocks, block, cap, slab_node, slab_ff, slab_vis, row_len, fill, rays):
+    """:func:`record_rows` in one walk, without the rows' lengths beforehand: block
+    ``blocks[i]`` (vertices ``[b * block, b * block + block)``) writes its vertices'
+    entries with a visible point, in vertex order, into ``slab[i * cap:(i + 1) * cap]``.
+    ``row_len[v]``: vertex v's entries; ``fill[i]``: the block's entries, or -1 when
+    they did not fit (its rows are then incomplete: record it again with more room);
+    ``rays[v]``: the rays cast."""
+    V = vpos.shape[0]
+    for bi in prange(blocks.shape[0]):
+        b = blocks[bi]
+        j0 = bi * cap
+        j = j0
+        ok = True
+        for v in range(b * block, min(V, b * block + block)):
+            rays[v] = 0
+            row_len[v] = 0
+            if not ok or not vrecv[v]:
+                continue
+            jn, nr = _record_vertex(vpos[v, 0], vpos[v, 1], vpos[v, 2], vnrm[v, 0], vnrm[v, 1], vnrm[v, 2],
+                                    node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
+                                    node_children, subs, n_subs, near2, eps_len, b_plane, b_link, b_tris, b_data,
+                                    slab_node, slab_ff, slab_vis, j, j0 + cap, False)
+            rays[v] = nr
+            if jn < 0:
+                ok = False
+                continue
+            row_len[v] = jn - j
+            j = jn
+        fill[bi] = j - j0 if ok else -1
+
+
+@pjit
+def gather_blocks(blocks, block, cap, fill, slab_node, slab_ff, slab_vis, row_start, row_node, row_ff, row_vis):
+    """Copy the complete blocks of :func:`record_blocks` (``fill[i] >= 0``) from their
+    slab slices to their rows ``row_start[b * block]:`` (``row_start``: the cumulative
+    row lengths)."""
+    for bi in prange(blocks.shape[0]):
+        n = fill[bi]
+        if n < 0:
+            continue
+        src = bi * cap
+        dst = row_start[blocks[bi] * block]
+        for i in range(n):
+            row_node[dst + i] = slab_node[src + i]
+            row_ff[dst + i] = slab_ff[src + i]
+            row_vis[dst + i] = slab_vis[src + i]
 
 
 @njit
