@@ -304,7 +304,9 @@ class ShotRows:
         caller then records with the rows' lengths first: nothing kept, rays perhaps
         cast); the rows fit whenever the slices do."""
         block = RECORD_BLOCK
-        blocks = np.arange((V + block - 1) // block, dtype=np.int64)
+        nb = (V + block - 1) // block
+        # even blocks first: prange gives each thread a contiguous half (kernels/shoot.spread)
+        blocks = np.concatenate([np.arange(0, nb, 2), np.arange(1, nb, 2)]).astype(np.int64)
         cap = block * max(1, kg + RECORD_ROOM)
         row_len = np.zeros(V, np.int64)
         parts = []

@@ -238,3 +238,18 @@ def test_one_walk_recordings_are_the_rows_of_two_walks(monkeypatch):
         assert ca == 1 and cb > 1 and cc == 0  # one walk; retried blocks; lengths first
         n_patches += a[1].size > 0
     assert n_patches >= 3
+
+
+@pytest.mark.parametrize("n", [0, 1, 63, 64, 65, 129, 1000])
+def test_spread_visits_every_vertex_once(n):
+    """kernels/shoot.spread: the per-vertex loops' order covers every vertex once, and
+    each half of the iterations reaches across the whole range of vertices."""
+    from radiosity_usd.kernels.shoot import SPREAD_BLOCK, spread, spread_count
+
+    order = [spread(i, n) for i in range(spread_count(n))]
+    seen = [v for v in order if v >= 0]
+    assert sorted(seen) == list(range(n))
+    assert spread_count(n) - len(seen) < SPREAD_BLOCK
+    if n > 2 * SPREAD_BLOCK:
+        first = [v for v in order[:len(order) // 2] if v >= 0]
+        assert min(first) < SPREAD_BLOCK and max(first) >= n - 2 * SPREAD_BLOCK

@@ -39,6 +39,31 @@ LEAF_SLOTS = 1024
 #: vertices per work item of shoot_hemicubes (one hemicube at a time over a block)
 VERTEX_BLOCK = 64
 
+#: vertices per block of the order the per-vertex loops take (:func:`spread`)
+SPREAD_BLOCK = 64
+
+
+@njit(inline="always")
+def spread_count(n):
+    """The iterations of a loop over ``n`` vertices in :func:`spread`'s order."""
+    return (n + SPREAD_BLOCK - 1) // SPREAD_BLOCK * SPREAD_BLOCK
+
+
+@njit(inline="always")
+def spread(i, n):
+    """Vertex of iteration ``i`` of a ``prange`` over ``spread_count(n)``, or -1 (past the
+    last): blocks of ``SPREAD_BLOCK`` vertices, the even-numbered blocks first.  A
+    ``prange`` gives each thread one contiguous range of iterations, and neighbouring
+    vertices cost alike (those near the shooting patch descend into its subsources, a
+    penumbra is a region): in mesh order one thread could get the expensive half.  Each
+    vertex is done once, whatever the order, so the results do not change."""
+    nb = (n + SPREAD_BLOCK - 1) // SPREAD_BLOCK
+    half = (nb + 1) // 2
+    b = i // SPREAD_BLOCK
+    blk = 2 * b if b < half else 2 * (b - half) + 1
+    v = blk * SPREAD_BLOCK + i % SPREAD_BLOCK
+    return v if v < n else -1
+
 #: occluders one vertex's shared walk over all its leaf subsources may list
 #: (clip_penumbrae); more: each leaf walks for itself
 REGION_CANDIDATES = 2048
@@ -186,7 +211,10 @@ def shoot(vpos, vnrm, vrho, vrecv,
     (``BSPTree.packed()``).
     """
     V = vpos.shape[0]
-    for v in prange(V):
+    for iv in prange(spread_count(V)):
+        v = spread(iv, V)  # blocks of vertices, even ones first: both threads get every region
+        if v < 0:
+            continue
         d_rad[v, 0] = 0.0
         d_rad[v, 1] = 0.0
         d_rad[v, 2] = 0.0
@@ -292,7 +320,10 @@ def row_lengths(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
     """``out[v]``: how many nodes vertex v receives from whole in the walk of
     :func:`shoot` (:func:`_vertex_leaves`; its row's length in :func:`record_rows`);
     no rays."""
-    for v in prange(vpos.shape[0]):
+    for iv in prange(spread_count(vpos.shape[0])):
+        v = spread(iv, vpos.shape[0])  # blocks of vertices, even ones first: both threads get every region
+        if v < 0:
+            continue
         out[v] = 0
         if not vrecv[v]:
             continue
@@ -353,7 +384,10 @@ def record_rows(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
     (``row_ff``) and which of its visibility points (:func:`vis_points`) the vertex
     sees, one ray each (bit i of ``row_vis``).  Vertex v's row starts at
     ``row_start[v]`` (:func:`row_lengths`); ``rays[v]``: the rays cast."""
-    for v in prange(vpos.shape[0]):
+    for iv in prange(spread_count(vpos.shape[0])):
+        v = spread(iv, vpos.shape[0])  # blocks of vertices, even ones first: both threads get every region
+        if v < 0:
+            continue
         rays[v] = 0
         if not vrecv[v]:
             continue
@@ -448,7 +482,10 @@ def shoot_rows(row_start, row_node, row_ff, row_vis, weights, node_unshot_, vrho
     points the vertex sees (``weights``, :func:`vis_weights`).  Vertex v's row is
     ``row_start[v]:row_start[v + 1]``; writes ``d_rad`` (reflectance applied) and zero
     ``rays`` and ``mixed``."""
-    for v in prange(vrho.shape[0]):
+    for iv in prange(spread_count(vrho.shape[0])):
+        v = spread(iv, vrho.shape[0])  # blocks of vertices, even ones first: both threads get every region
+        if v < 0:
+            continue
         a0 = 0.0
         a1 = 0.0
         a2 = 0.0
@@ -959,7 +996,10 @@ def refine_penumbrae(vpos, vnrm, vrho, vrecv,
     vertices only; the others keep one ray per subsource, exact where a vertex
     sees all or none of every subsource."""
     V = vpos.shape[0]
-    for v in prange(V):
+    for iv in prange(spread_count(V)):
+        v = spread(iv, V)  # blocks of vertices, even ones first: both threads get every region
+        if v < 0:
+            continue
         if not flagged[v] or not vrecv[v]:
             continue
         work = np.empty((MAX_POLY, 3))
@@ -1130,7 +1170,10 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
     to ``rays[v]``, the occluders clipped to ``clips[v]`` and the leaves whose
     buffers overflowed (which keep their ray) to ``fallbacks[v]``."""
     V = vpos.shape[0]
-    for v in prange(V):
+    for iv in prange(spread_count(V)):
+        v = spread(iv, V)  # blocks of vertices, even ones first: both threads get every region
+        if v < 0:
+            continue
         if not flagged[v] or not vrecv[v]:
             continue
         rho_lum = lum[0] * vrho[v, 0] + lum[1] * vrho[v, 1] + lum[2] * vrho[v, 2]
