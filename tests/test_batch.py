@@ -267,8 +267,10 @@ output = "out/{{stem}}.usda"
 maxEdge = {COARSE}
 [[override]]
 match = "cornell_box.usda"
-settings = {{ maxEdge = 0.05 }}
+settings = {{ maxEdge = 0.03 }}
 """)
+    # the Cornell job must outlast the kill 0.3 s after its start: about 2 s at 3 cm on the
+    # 2026-12-14 machine (at 5 cm it took 0.4 s, and sometimes finished before the kill)
     jobs = batch.load_config(cfg).jobs
     target = next(j for j in jobs if j.input.endswith("cornell_box.usda"))
     # a temporary file as the atomic writer leaves it when its process is killed mid-write
@@ -336,8 +338,8 @@ maxEdge = {COARSE}
 match = "cornell_box.usda"
 settings = {{ maxEdge = 0.03 }}
 """)
-    # the Cornell job takes about 6 s on a quiet machine (0.9 s at 0.05 m, which a quiet machine
-    # could finish between its "start" line, drained every 0.2 s, and the signal)
+    # the Cornell job takes about 2 s (the 2026-12-14 machine; 0.4 s at 0.05 m, which a fast
+    # machine could finish between its "start" line, drained every 0.2 s, and the signal)
     report = tmp_path / "r.json"
     proc = subprocess.Popen([sys.executable, "-m", "radiosity_usd.cli", "batch", str(cfg), "--workers", "1",
                              "--verbose", "--report", str(report)],
@@ -514,7 +516,8 @@ maxEdge = {COARSE}
     # a worker killed in the middle of a job: the scheduler moves the job to the other worker
     _copy_samples(tmp_path / "slow", ("cornell_box",))
     slow = _write_config(tmp_path / "slow.toml", 'inputs = "slow/cornell_box.usda"\noutput = "slow_out/{stem}.usda"\n'
-                                                 '[settings]\nmaxEdge = 0.04\n')
+                                                 '[settings]\nmaxEdge = 0.02\n')
+    # long enough to be killed mid-job: about 8 s at 2 cm on the 2026-12-14 machine (0.8 s at 4 cm)
     result = {}
     th = threading.Thread(target=lambda: result.update(rep=batch.run_batch(slow, scheduler=address)))
     th.start()
