@@ -305,7 +305,7 @@ class ShotRows:
         cast); the rows fit whenever the slices do."""
         block = RECORD_BLOCK
         nb = (V + block - 1) // block
-        # even blocks first: prange gives each thread a contiguous half (kernels/shoot.spread)
+        # even blocks first: prange gives each thread a contiguous half (kernels/order.py)
         blocks = np.concatenate([np.arange(0, nb, 2), np.arange(1, nb, 2)]).astype(np.int64)
         cap = block * max(1, kg + RECORD_ROOM)
         row_len = np.zeros(V, np.int64)

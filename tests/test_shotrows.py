@@ -242,9 +242,9 @@ def test_one_walk_recordings_are_the_rows_of_two_walks(monkeypatch):
 
 @pytest.mark.parametrize("n", [0, 1, 63, 64, 65, 129, 1000])
 def test_spread_visits_every_vertex_once(n):
-    """kernels/shoot.spread: the per-vertex loops' order covers every vertex once, and
+    """kernels/order.spread: the per-vertex loops' order covers every vertex once, and
     each half of the iterations reaches across the whole range of vertices."""
-    from radiosity_usd.kernels.shoot import SPREAD_BLOCK, spread, spread_count
+    from radiosity_usd.kernels.order import SPREAD_BLOCK, spread, spread_count
 
     order = [spread(i, n) for i in range(spread_count(n))]
     seen = [v for v in order if v >= 0]

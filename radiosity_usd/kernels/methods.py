@@ -20,6 +20,7 @@ import math
 import numpy as np
 
 from ._jit import njit, pjit, prange
+from .order import spread, spread_count
 from .bsp import bsp_occluded
 from .ff_methods import wallace_disk
 from .hemicube import EDGE_ON_REL, face_axes, hemicube_frame
@@ -303,7 +304,10 @@ def wallace_shoot(vpos, vnrm, vrho, vrecv, disk_centre, disk_normal, disk_area, 
     """
     V = vpos.shape[0]
     m = disk_centre.shape[0]
-    for v in prange(V):
+    for iv in prange(spread_count(V)):
+        v = spread(iv, V)  # blocks of vertices, even ones first (kernels/order.py)
+        if v < 0:
+            continue
         d_rad[v, 0] = 0.0
         d_rad[v, 1] = 0.0
         d_rad[v, 2] = 0.0

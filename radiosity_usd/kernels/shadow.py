@@ -17,6 +17,7 @@ import math
 import numpy as np
 
 from ._jit import njit, pjit, prange
+from .order import spread, spread_count
 from .bsp import bsp_occluded_packed
 from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
 from .hemicube import hemicube_frame
@@ -148,7 +149,10 @@ def shoot_sampled(vpos, vnrm, vrho, vrecv, vclass, sub_shot, sub_pts, sub_nrm, s
     V = vpos.shape[0]
     K = sub_pts.shape[0]
     M = samples.shape[0]
-    for v in prange(V):
+    for iv in prange(spread_count(V)):
+        v = spread(iv, V)  # blocks of vertices, even ones first (kernels/order.py)
+        if v < 0:
+            continue
         d_rad[v, 0] = 0.0
         d_rad[v, 1] = 0.0
         d_rad[v, 2] = 0.0

@@ -18,6 +18,7 @@ import numpy as np
 from numba import carray
 
 from ._jit import njit, pjit, prange
+from .order import even_first, spread, spread_count
 from .bsp import _stack_f64, _stack_i32, bsp_blocker_packed, bsp_occluded_packed, ray_triangle_packed
 from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
@@ -39,30 +40,6 @@ LEAF_SLOTS = 1024
 #: vertices per work item of shoot_hemicubes (one hemicube at a time over a block)
 VERTEX_BLOCK = 64
 
-#: vertices per block of the order the per-vertex loops take (:func:`spread`)
-SPREAD_BLOCK = 64
-
-
-@njit(inline="always")
-def spread_count(n):
-    """The iterations of a loop over ``n`` vertices in :func:`spread`'s order."""
-    return (n + SPREAD_BLOCK - 1) // SPREAD_BLOCK * SPREAD_BLOCK
-
-
-@njit(inline="always")
-def spread(i, n):
-    """Vertex of iteration ``i`` of a ``prange`` over ``spread_count(n)``, or -1 (past the
-    last): blocks of ``SPREAD_BLOCK`` vertices, the even-numbered blocks first.  A
-    ``prange`` gives each thread one contiguous range of iterations, and neighbouring
-    vertices cost alike (those near the shooting patch descend into its subsources, a
-    penumbra is a region): in mesh order one thread could get the expensive half.  Each
-    vertex is done once, whatever the order, so the results do not change."""
-    nb = (n + SPREAD_BLOCK - 1) // SPREAD_BLOCK
-    half = (nb + 1) // 2
-    b = i // SPREAD_BLOCK
-    blk = 2 * b if b < half else 2 * (b - half) + 1
-    v = blk * SPREAD_BLOCK + i % SPREAD_BLOCK
-    return v if v < n else -1
 
 #: occluders one vertex's shared walk over all its leaf subsources may list
 #: (clip_penumbrae); more: each leaf walks for itself
@@ -212,7 +189,7 @@ def shoot(vpos, vnrm, vrho, vrecv,
     """
     V = vpos.shape[0]
     for iv in prange(spread_count(V)):
-        v = spread(iv, V)  # blocks of vertices, even ones first: both threads get every region
+        v = spread(iv, V)  # blocks of vertices, even ones first (kernels/order.py)
         if v < 0:
             continue
         d_rad[v, 0] = 0.0
@@ -321,7 +298,7 @@ def row_lengths(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
     :func:`shoot` (:func:`_vertex_leaves`; its row's length in :func:`record_rows`);
     no rays."""
     for iv in prange(spread_count(vpos.shape[0])):
-        v = spread(iv, vpos.shape[0])  # blocks of vertices, even ones first: both threads get every region
+        v = spread(iv, vpos.shape[0])  # blocks of vertices, even ones first (kernels/order.py)
         if v < 0:
             continue
         out[v] = 0
@@ -385,7 +362,7 @@ def record_rows(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
     sees, one ray each (bit i of ``row_vis``).  Vertex v's row starts at
     ``row_start[v]`` (:func:`row_lengths`); ``rays[v]``: the rays cast."""
     for iv in prange(spread_count(vpos.shape[0])):
-        v = spread(iv, vpos.shape[0])  # blocks of vertices, even ones first: both threads get every region
+        v = spread(iv, vpos.shape[0])  # blocks of vertices, even ones first (kernels/order.py)
         if v < 0:
             continue
         rays[v] = 0
@@ -483,7 +460,7 @@ def shoot_rows(row_start, row_node, row_ff, row_vis, weights, node_unshot_, vrho
     ``row_start[v]:row_start[v + 1]``; writes ``d_rad`` (reflectance applied) and zero
     ``rays`` and ``mixed``."""
     for iv in prange(spread_count(vrho.shape[0])):
-        v = spread(iv, vrho.shape[0])  # blocks of vertices, even ones first: both threads get every region
+        v = spread(iv, vrho.shape[0])  # blocks of vertices, even ones first (kernels/order.py)
         if v < 0:
             continue
         a0 = 0.0
@@ -531,7 +508,8 @@ def shoot_hemicubes(vpos, vnrm, vrecv,
     """
     V = vpos.shape[0]
     n_blocks = (V + VERTEX_BLOCK - 1) // VERTEX_BLOCK
-    for blk in prange(n_blocks):
+    for bi in prange(n_blocks):
+        blk = even_first(bi, n_blocks)  # both threads get every region (kernels/order.py)
         work = np.empty((MAX_POLY, 3))
         poly = np.empty((3, 3))
         stack = np.empty(STACK, np.int32)
@@ -997,7 +975,7 @@ def refine_penumbrae(vpos, vnrm, vrho, vrecv,
     sees all or none of every subsource."""
     V = vpos.shape[0]
     for iv in prange(spread_count(V)):
-        v = spread(iv, V)  # blocks of vertices, even ones first: both threads get every region
+        v = spread(iv, V)  # blocks of vertices, even ones first (kernels/order.py)
         if v < 0:
             continue
         if not flagged[v] or not vrecv[v]:
@@ -1171,7 +1149,7 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
     buffers overflowed (which keep their ray) to ``fallbacks[v]``."""
     V = vpos.shape[0]
     for iv in prange(spread_count(V)):
-        v = spread(iv, V)  # blocks of vertices, even ones first: both threads get every region
+        v = spread(iv, V)  # blocks of vertices, even ones first (kernels/order.py)
         if v < 0:
             continue
         if not flagged[v] or not vrecv[v]:
