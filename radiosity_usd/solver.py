@@ -304,9 +304,7 @@ class ShotRows:
         caller then records with the rows' lengths first: nothing kept, rays perhaps
         cast); the rows fit whenever the slices do."""
         block = RECORD_BLOCK
-        nb = (V + block - 1) // block
-        # even blocks first: prange gives each thread a contiguous half (kernels/order.py)
-        blocks = np.concatenate([np.arange(0, nb, 2), np.arange(1, nb, 2)]).astype(np.int64)
+        blocks = np.arange((V + block - 1) // block, dtype=np.int64)
         cap = block * max(1, kg + RECORD_ROOM)
         row_len = np.zeros(V, np.int64)
         parts = []

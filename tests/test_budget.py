@@ -206,7 +206,6 @@ def test_short_memory_shrinks_the_recordings_and_never_stops_a_bake_for_them(the
     assert budget.shot_rows_budget(10**15) == solver.SHOT_ROWS_BYTES
     # the solver's recordings keep within the budget it finds
     monkeypatch.setattr(budget, "available_memory", lambda: 3_000_000)
-    monkeypatch.setattr(solver, "shot_rows_budget", budget.shot_rows_budget)
     sol = solver.solve(thesis, Settings(max_edge=0.5, max_shots=60))
     assert 0 < sol.stats["recorded_shots"]
     assert sol.stats["shot_rows_peak_bytes"] <= budget.shot_rows_budget() == 1_200_000

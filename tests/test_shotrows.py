@@ -206,6 +206,7 @@ def test_one_walk_recordings_are_the_rows_of_two_walks(monkeypatch):
     calls = []
     real = solver.record_blocks
     monkeypatch.setattr(solver, "record_blocks", lambda *a: (calls.append(a[-6].size), real(*a)))
+    room = solver.RECORD_ROOM
     n_patches = 0
     for p in range(len(mesh.patch_roots)):
         k = select_subsources(mesh.patch_roots[p], mesh.node_area, mesh.node_edge, ones, mesh.node_child_start,
@@ -213,8 +214,8 @@ def test_one_walk_recordings_are_the_rows_of_two_walks(monkeypatch):
                               settings.max_subsource_edge, geo)
         subs = geo[:k].copy()
         got = []
-        for room, budget in ((solver.RECORD_ROOM, 1 << 30), (-10**9, 1 << 30), (solver.RECORD_ROOM, None)):
-            monkeypatch.setattr(solver, "RECORD_ROOM", room)
+        for r, budget in ((room, 1 << 30), (-10**9, 1 << 30), (room, None)):
+            monkeypatch.setattr(solver, "RECORD_ROOM", r)
             calls.clear()
             if budget is None:  # room for the full rows, not for the slices: the two-walk path
                 lens = np.zeros(V, np.int64)
@@ -223,13 +224,12 @@ def test_one_walk_recordings_are_the_rows_of_two_walks(monkeypatch):
                                    mesh.node_child_count, mesh.node_children, subs, k, near2, settings.ray_epsilon,
                                    lens)
                 budget = 13 * int(lens.sum()) + 8 * (V + 1) + 1000
-                assert budget < 13 * V * max(1, k + solver.RECORD_ROOM)  # the slices do not fit
+                assert budget < 13 * V * max(1, k + room)  # the slices do not fit
             cache = solver.ShotRows(budget)
             rays = np.zeros(V, np.int64)
             e = cache.record(p, mesh, subs, settings, near2, packed, rays)
             assert e is not None
             got.append((e, rays.copy(), cache.rays, len(calls)))
-        monkeypatch.setattr(solver, "RECORD_ROOM", 64)
         (a, ra, na, ca), (b, rb, nb, cb), (c, rc, nc, cc) = got
         for x, y in ((a, b), (a, c)):
             for u, w in zip(x, y):

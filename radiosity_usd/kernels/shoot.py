@@ -384,9 +384,11 @@ def record_blocks(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, no
     entries with a visible point, in vertex order, into ``slab[i * cap:(i + 1) * cap]``.
     ``row_len[v]``: vertex v's entries; ``fill[i]``: the block's entries, or -1 when
     they did not fit (its rows are then incomplete: record it again with more room);
-    ``rays[v]``: the rays cast."""
+    ``rays[v]``: the rays cast.  The blocks are taken in :func:`even_first` order."""
     V = vpos.shape[0]
-    for bi in prange(blocks.shape[0]):
+    n_blocks = blocks.shape[0]
+    for it in prange(n_blocks):
+        bi = even_first(it, n_blocks)  # both threads get every region (kernels/order.py)
         b = blocks[bi]
         j0 = bi * cap
         j = j0
