@@ -17,7 +17,7 @@ points on the light's shadow boundaries (the default) and at edge midpoints.
 
 *fig54*: for samples/box_under_light.usda and samples/chair_under_light.usda,
 input polygons, output polygons (shadow fragments), source pieces and seconds
-of :func:`radiosity_usd.subdivide.shadow_fragments`, Chin-Feiner (source split
+of :func:`radiosity_usd.solve.adaptive.shadow_fragments`, Chin-Feiner (source split
 up front) against the area-driven traversal.  The chair takes minutes.
 """
 
@@ -40,8 +40,10 @@ from exact_penumbra import exact_radiosity, interpolate_on_triangles  # noqa: E4
 
 from radiosity_usd.io.usd_reader import read_stage  # noqa: E402
 from radiosity_usd.meshing import LUMINANCE  # noqa: E402
-from radiosity_usd.solver import Settings, solve  # noqa: E402
-from radiosity_usd.subdivide import AdaptiveOptions, shadow_fragments, solve_adaptive  # noqa: E402
+from radiosity_usd.settings import Settings  # noqa: E402
+from radiosity_usd.solve import solve
+from radiosity_usd.shadow_volumes import shadow_fragments  # noqa: E402
+from radiosity_usd.solve.adaptive import AdaptiveOptions, solve_adaptive
 
 UNIFORM_EDGES = (0.2, 0.1, 0.0707, 0.05, 0.0354, 0.025)
 ADAPTIVE_TOLERANCES = (1e-5, 3e-6, 1e-6, 7e-7, 5e-7, 3e-7, 1e-7, 3e-8)

@@ -23,7 +23,8 @@ CHILD = r"""
 import json, resource, sys
 from radiosity_usd.budget import estimate_bake_memory
 from radiosity_usd.io.usd_reader import read_stage
-from radiosity_usd.solver import Settings, solve
+from radiosity_usd.settings import Settings
+from radiosity_usd.solve import solve
 scene = read_stage(sys.argv[1])
 settings = Settings(max_edge=float(sys.argv[2]), max_shots=3)
 est = estimate_bake_memory(scene, settings.resolved(scene))

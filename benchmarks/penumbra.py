@@ -25,7 +25,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
 
 from radiosity_usd.io.usd_reader import read_stage  # noqa: E402
-from radiosity_usd.solver import Settings, solve  # noqa: E402
+from radiosity_usd.settings import Settings  # noqa: E402
+from radiosity_usd.solve import solve
 # the partial-blocking scenes and their exact answer, as the tests build them
 from test_methods import PLACE_EDGE, place_blocker, place_errors  # noqa: E402
 

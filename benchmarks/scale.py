@@ -61,10 +61,13 @@ def _child(scene_path: str, out_path: str, overrides: dict) -> int:
     import numba
     import numpy as np
 
-    from radiosity_usd import api, budget, solver, twolevel
+    from radiosity_usd import api, budget
+    from radiosity_usd.settings import Settings
+    from radiosity_usd.solve import hybrid as solver
+    from radiosity_usd.solve import receivers, twolevel
     from radiosity_usd.io import usd_reader, usd_writer
 
-    settings = solver.Settings(**overrides)
+    settings = Settings(**overrides)
     emit(event="imported", threads=numba.get_num_threads(), settings=dataclasses.asdict(settings))
 
     def timed(module, name, stage, after=None):
@@ -85,15 +88,16 @@ def _child(scene_path: str, out_path: str, overrides: dict) -> int:
         return {"input_polygons": int(scene.n_faces), "estimate": est}
 
     timed(usd_reader, "read_stage", "read", after_read)
-    timed(solver, "build_receiver_mesh", "subdivision",
+    timed(receivers, "build_receiver_mesh", "subdivision",
           lambda m: {"vertices": int(m.n_vertices), "elements": int(m.n_elements)})
     # a two-level bake meshes both levels at once (coarse, fine, parents)
-    timed(twolevel, "build_nested_meshes", "subdivision",
+    timed(receivers, "build_nested_meshes", "subdivision",
           lambda r: {"vertices": int(r[1].n_vertices), "elements": int(r[1].n_elements),
                      "coarse_vertices": int(r[0].n_vertices)})
-    timed(solver, "build_occluders", "bsp",
-          lambda b: {"occluder_triangles": int(b.v0.shape[0]), "bsp_nodes": int(b.n_nodes),
-                     "bsp_references": int(b.n_references), "bsp_depth": int(b.depth)})
+    for module in (solver, twolevel):
+        timed(module, "build_occluders", "bsp",
+              lambda b: {"occluder_triangles": int(b.v0.shape[0]), "bsp_nodes": int(b.n_nodes),
+                         "bsp_references": int(b.n_references), "bsp_depth": int(b.depth)})
     timed(api, "mesh_bakes", "write_prepare")
     timed(usd_writer, "write_bake", "write")
 
@@ -145,7 +149,7 @@ def _child(scene_path: str, out_path: str, overrides: dict) -> int:
         emit(event="end", stage="shooting", seconds=time.perf_counter() - t)
         return r
 
-    solver.shoot_progressive = progressive
+    solver.shoot_progressive = twolevel.shoot_progressive = progressive
     result = api.bake(scene_path, out_path, settings, progress=progress)
     s = result.stats
     emit(event="done", shots=int(s["shots"]), rays=int(s["rays"]), residual=float(s["residual"]),
@@ -437,9 +441,9 @@ def bsp_study(tmp: Path, factors=(1, 2, 4, 8)) -> list[dict]:
     """BSP tree size and build time against input polygons: rooms with more furniture cells."""
     from build_scale import DEFAULT_CELLS
 
-    from radiosity_usd.io.rooms import scale_room
+    from radiosity_usd.scenes.rooms import scale_room
     from radiosity_usd.io.usd_reader import read_stage
-    from radiosity_usd.solver import build_occluders
+    from radiosity_usd.accel import build_occluders
 
     out = []
     nx, ny = DEFAULT_CELLS
@@ -622,13 +626,13 @@ def main(argv=None) -> int:
     ex = exponents(rows)
     report = {
         "benchmark": "scale",
-        "scene": {"builder": "radiosity_usd.io.rooms.scale_room", "cells": args.cells, "lights": args.lights,
+        "scene": {"builder": "radiosity_usd.scenes.rooms.scale_room", "cells": args.cells, "lights": args.lights,
                   "input_polygons": plan["input_polygons"],
                   "vertices_per_estimated_element": plan["vertices_per_estimated_element"]},
         "settings": {"tolerance": args.tolerance, "max_shots": args.max_shots, "max_seconds": args.max_seconds,
                      "overrides": extra},
         "code": {p: hashlib.sha256((ROOT / p).read_bytes()).hexdigest()[:12]
-                 for p in ("radiosity_usd/solver.py", "radiosity_usd/kernels/shoot.py", "radiosity_usd/budget.py",
+                 for p in ("radiosity_usd/solve/hybrid.py", "radiosity_usd/kernels/shoot.py", "radiosity_usd/budget.py",
                            "radiosity_usd/accel.py", "radiosity_usd/io/usd_writer.py")},
         "started_utc": started_utc,
         "machine": {"cpus": os.cpu_count(), "cpu_model": _cpu_model(), "loadavg_at_end": os.getloadavg()},

@@ -8,7 +8,7 @@ Scenes and references (all at the receiving vertices' sample points):
 
 * ``furnace``: the closed unit box, every wall L_e = 1, rho = 0.5: B = 2 pi exactly;
 * ``squares``: unit emitter (radiosity 1, black) 1 above a unit receiver of
-  rho = 0.5: B = 0.5 F(point -> emitter), Howell B-3 (radiosity_usd.io.samples);
+  rho = 0.5: B = 0.5 F(point -> emitter), Howell B-3 (radiosity_usd.scenes.samples);
 * ``blocker``: samples/emitter_blocker.usda (thesis §3.3) with the receiver's
   reflectance set to 0.5 (the file's is 0: it only records light): B = 0.5 E F
   of the visible part of the emitter, computed per vertex by exact polygon
@@ -50,12 +50,13 @@ from exact_reference import visible_form_factors  # noqa: E402
 
 from radiosity_usd.chart import plot_speed_accuracy  # noqa: E402
 from radiosity_usd.compare import delta_e2000  # noqa: E402
-from radiosity_usd.io.samples import point_to_parallel_rectangle_form_factor  # noqa: E402
+from radiosity_usd.scenes.samples import point_to_parallel_rectangle_form_factor  # noqa: E402
 from radiosity_usd.io.usd_reader import read_stage  # noqa: E402
 from radiosity_usd.meshing import LUMINANCE  # noqa: E402
-from radiosity_usd.methods import solve_wallace  # noqa: E402
+from radiosity_usd.solve.methods import solve_wallace  # noqa: E402
 from radiosity_usd.scene import scene_from_polygons  # noqa: E402
-from radiosity_usd.solver import Settings, solve  # noqa: E402
+from radiosity_usd.settings import Settings  # noqa: E402
+from radiosity_usd.solve import solve
 
 BOX = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
 INWARD = [[0, 1, 2, 3], [4, 7, 6, 5], [0, 4, 5, 1], [1, 5, 6, 2], [2, 6, 7, 3], [3, 7, 4, 0]]

@@ -18,7 +18,8 @@ from pathlib import Path
 import numpy as np
 
 from radiosity_usd.io.usd_reader import read_stage
-from radiosity_usd.solver import Settings, solve
+from radiosity_usd.settings import Settings
+from radiosity_usd.solve import solve
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -39,10 +39,13 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
 from exact_penumbra import interpolate_on_triangles  # noqa: E402 (tests/: independent helper)
-from radiosity_usd import solver  # noqa: E402
+from radiosity_usd.solve import hybrid as solver  # noqa: E402
 from radiosity_usd.io.usd_reader import read_stage  # noqa: E402
 from radiosity_usd.meshing import LUMINANCE, build_receiver_mesh  # noqa: E402
-from radiosity_usd.solver import Settings, build_occluders, occluder_faces, shoot_progressive, solve  # noqa: E402
+from radiosity_usd.accel import build_occluders, occluder_faces  # noqa: E402
+from radiosity_usd.settings import Settings
+from radiosity_usd.solve import solve
+from radiosity_usd.solve.hybrid import shoot_progressive
 from radiosity_usd.surface_values import apply_textures  # noqa: E402
 
 

@@ -22,7 +22,7 @@ pruning of thesis §4.2 / Fig. 4.3.  The machine is shared and noisy: compare
 numbers of one run (every time is the best of ``--repeat``).
 
 ``--calibrate`` also times the pieces of the ``auto`` cost model
-(:class:`radiosity_usd.solver.VisibilityCost`) on the first shot: one ray,
+(:class:`radiosity_usd.solve.hybrid.VisibilityCost`) on the first shot: one ray,
 one pre-test look-up, one hemicube at two resolutions.
 """
 
@@ -41,7 +41,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from radiosity_usd.accel import _unbounded  # noqa: E402
-from radiosity_usd.io import rooms  # noqa: E402
+from radiosity_usd.scenes import rooms  # noqa: E402
 from radiosity_usd.io.usd_reader import read_stage  # noqa: E402
 from radiosity_usd.kernels.bsp import (  # noqa: E402
     bsp_occluded_segments,
@@ -51,14 +51,10 @@ from radiosity_usd.kernels.bsp import (  # noqa: E402
 from radiosity_usd.kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers  # noqa: E402
 from radiosity_usd.kernels.shoot import node_unshot, select_subsources, shoot, shoot_hemicubes  # noqa: E402
 from radiosity_usd.meshing import LUMINANCE, build_receiver_mesh  # noqa: E402
-from radiosity_usd.solver import (  # noqa: E402
-    HEMICUBE_INVISIBLE_RADIUS,
-    Settings,
-    build_occluders,
-    occluder_faces,
-    solve,
-    vertex_faces,
-)
+from radiosity_usd.accel import build_occluders, occluder_faces  # noqa: E402
+from radiosity_usd.settings import Settings  # noqa: E402
+from radiosity_usd.solve import solve  # noqa: E402
+from radiosity_usd.solve.hybrid import HEMICUBE_INVISIBLE_RADIUS, vertex_faces  # noqa: E402
 
 SCENES = {
     "thesis": (ROOT / "samples" / "thesis_room.usda", rooms.THESIS_ROOM_MAX_EDGE),

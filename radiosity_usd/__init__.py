@@ -6,19 +6,9 @@ Python entry point::
     result = bake("scene.usda", "scene_baked.usda", Settings(tolerance=1e-3))
 """
 
-__version__ = "0.1.0"
-
-from .errors import OutputError, RadiosityError, SceneError, SchemaError, SolverError  # noqa: E402
-
-
-def __getattr__(name):
-    # Settings lives with the numba solver; importing it lazily keeps
-    # ``import radiosity_usd`` (and the CLI's start before its signal guard) light.
-    if name == "Settings":
-        from .solver import Settings
-
-        return Settings
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+from .errors import OutputError, RadiosityError, SceneError, SchemaError, SolverError
+from .settings import Settings  # standard library only: ``import radiosity_usd`` stays light
+from .version import __version__
 
 
 def bake(*args, **kwargs):

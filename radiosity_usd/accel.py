@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .scene import FACE_KIND_LIGHT, Scene
 from .kernels.bsp import (
     STACK_SIZE,
     bsp_closest_hit_batch,
@@ -739,3 +740,23 @@ def hemicube_item_buffer(centre, normal, resolution, near, tree: BSPTree, triang
     render_item_buffers(c, n, R, float(near), tree.v0, tree.e1, tree.e2,
                         np.ascontiguousarray(triangle_face, dtype=np.int32), ids, tri, depth, cons_z, cons_f)
     return ids, tri, depth, cons_z, cons_f
+
+
+def _occluding(scene: Scene) -> np.ndarray:
+    """(T,) bool: the triangles that occlude.  Lights do not; and in a scene that emits
+    nothing no ray is ever cast, so none do (a 708k-triangle corpus scene without
+    emitters spent 474 of its 487 s building a tree it never used)."""
+    if not np.any(scene.face_emission > 0):
+        return np.zeros(scene.triangles.shape[0], bool)
+    return scene.face_kind[scene.triangle_face] != FACE_KIND_LIGHT
+
+
+def build_occluders(scene: Scene, seed: int = 0, split_cost: str = "sah") -> BSPTree:
+    """BSP tree of every surface and occluder-only triangle (lights do not occlude)."""
+    surf = _occluding(scene)
+    return build_bsp(scene.points, np.ascontiguousarray(scene.triangles[surf]), seed=seed, split_cost=split_cost)
+
+
+def occluder_faces(scene: Scene) -> np.ndarray:
+    """(T,) int32 scene face of every occluder triangle (rows of :func:`build_occluders`)."""
+    return np.ascontiguousarray(scene.triangle_face[_occluding(scene)], dtype=np.int32)

@@ -4,18 +4,19 @@ from __future__ import annotations
 
 import hashlib
 import json
-import logging
 import os
 import time
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from . import __version__, interrupts
+from . import interrupts
+from .version import __version__
 from .budget import announce_estimate, check_memory
 from .errors import OutputError, SceneError, SchemaError
-from .scene import Scene
-from .solver import Settings, Solution, solve
+from .scene import LUMINANCE, Scene
+from .settings import Settings, unused_settings
+from .solve import Solution, solve
 
 
 @dataclass
@@ -28,7 +29,6 @@ class BakeResult:
 
 #: display exposure maps this percentile of the non-emitting vertices' luminance to 1
 DISPLAY_PERCENTILE = 99.0
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
 def display_exposure(solution: Solution) -> float:
@@ -193,7 +193,7 @@ def bake(
     time before a bake predicted to take 10 s or more.
     The input is never modified; the output is written atomically.
     """
-    from .io.provenance import file_sha256, input_layers
+    from .io.provenance import file_sha256, input_layers, source_files
     from .io.usd_reader import read_stage
     from .io.usd_writer import write_bake
 
@@ -210,10 +210,6 @@ def bake(
     resolved = None
     if settings is None:
         settings, resolved, settings_prim = resolve_bake_settings(input_path, overrides)
-        if resolved.get("form_factor_threshold") is not None and settings.subdivision != "adaptive":
-            logging.getLogger("radiosity_usd").warning(
-                "formFactorThreshold is used by the adaptive subdivision only: receivers are meshed uniformly "
-                "to the maximum edge")
         if flatten is None:
             flatten = bool(resolved.get("flatten") or False)
     flatten = bool(flatten)
@@ -232,17 +228,19 @@ def bake(
             scene.warnings.append(
                 f"{input_path}: no emitters{where} (no emissiveColor > 0 and no lights); the bake is all zero"
             )
-        memory = check_memory(scene, settings.resolved(scene), where=input_path)
+        # resolved once: every later step (memory, estimate, solve, snapshots) takes them as they are
+        resolved_settings = settings.resolved(scene)
+        memory = check_memory(scene, resolved_settings, where=input_path)
         # the up-front estimate of the hybrid uniform bake (radiosity_usd/budget.py; its error is
         # measured in docs/scale.md), handed to ``announce`` when it predicts 10 s or more
-        resolved_settings = settings.resolved(scene)
         estimate = None
         if resolved_settings.method == "hybrid" and resolved_settings.subdivision == "uniform":
             estimate = announce_estimate(scene, resolved_settings, log=announce or (lambda line: None))
         observer = None
         if snapshots is not None:
-            observer = _snapshot_writer(input_path, scene, settings, snapshots, snapshot_every, snapshot_layers)
-        solution = solve(scene, settings, progress=_checking(progress), observer=observer)
+            observer = _snapshot_writer(input_path, scene, resolved_settings, snapshots, snapshot_every,
+                                        snapshot_layers)
+        solution = solve(scene, resolved_settings, progress=_checking(progress), observer=observer)
         interrupts.check()
         solution.stats["memory_estimate_bytes"] = memory["bytes"]
         if estimate is not None:
@@ -267,7 +265,11 @@ def bake(
         stats["frames"] = len(solved)
     stats.update(time_read_s=t_read_total, time_solve_s=t_solve_total, meshes=len(meshes))
     layers = input_layers(input_path)
+    # the textures and light textures every frame read: a change to any makes the bake stale
+    files = source_files(dict.fromkeys(p for f in solved for p in f[1].source_files))
     settings_dict = _plain(asdict(solution.settings))
+    # the settings this method and mesh mode did not use (their recorded values are the defaults)
+    settings_dict["unused"] = unused_settings(solution.settings)
     record = {
         "version": __version__,
         "input": {
@@ -275,6 +277,8 @@ def bake(
             "sha256": file_sha256(input_path),
             "layer_paths": [d["path"] for d in layers],
             "layer_sha256": [d["sha256"] for d in layers],
+            "file_paths": [d["path"] for d in files],
+            "file_sha256": [d["sha256"] for d in files],
         },
         "settings_sha256": settings_sha256(solution.settings),
         "display": {
@@ -327,7 +331,7 @@ def _snapshot_writer(input_path, scene, settings, directory, every, keep_layers)
     def observe(shot, residual, mesh, radiosity):
         if shot % every:
             return
-        sol = Solution(mesh=mesh, radiosity=radiosity, settings=settings.resolved(scene), stats={})
+        sol = Solution(mesh=mesh, radiosity=radiosity, settings=settings, stats={})
         if state["exposure"] is None:
             state["exposure"] = display_exposure(sol)  # one exposure for the whole series
         layer = os.path.join(out, f"shot_{shot:05d}.usda")

@@ -436,7 +436,7 @@ def warm_worker() -> float:
 
     A failing warm-up is logged, not raised: the worker stays up and its jobs report the real error."""
     from .api import bake
-    from .io.samples import parallel_squares
+    from .scenes.samples import parallel_squares
 
     t0 = time.perf_counter()
     try:
@@ -455,9 +455,9 @@ def _init_local_worker(events, verbose: bool, threads: int) -> None:
     _event_sink = events
     _verbose_events = verbose
     # N workers share the cores: each runs its parallel kernels on cores / N threads
-    import numba
+    from .kernels._jit import set_threads
 
-    numba.set_num_threads(max(1, min(threads, numba.config.NUMBA_NUM_THREADS)))
+    set_threads(threads)
     seconds = warm_worker()
     _emit("warm", os.getpid(), seconds)
 

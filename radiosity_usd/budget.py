@@ -19,12 +19,15 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from dataclasses import dataclass, replace
 
 import numpy as np
 
 from .errors import SolverError
+from .memory import USABLE_SHARE, available_memory, shot_rows_budget
+from .settings import two_level
+from .solve import hybrid  # its recording constants, read at call time
+from .solve.twolevel import coarse_subsource_edge, direct_shots
 from .meshing import LUMINANCE, estimate_elements, face_max_edges
 from .scene import FACE_KIND_LIGHT
 
@@ -39,47 +42,24 @@ FIXED_BYTES = 20 << 20
 #: the furniture room 735 when its rows filled the budget, the scale room 580 to 950,
 #: the thesis room 1,032; docs/scale.md)
 ROW_BYTES_PER_RECEIVER = 13_000
-#: the bake may plan to use at most this share of the available memory
-USABLE_SHARE = 0.8
-#: environment variable capping the memory a bake may plan to use (bytes; "2G", "500M" too)
-MEMORY_LIMIT_ENV = "RADIOSITY_USD_MEMORY_LIMIT"
 
 
 def estimate_bake_memory(scene, settings) -> dict:
     """{"elements": predicted upper bound of the output mesh's, "bytes": extra resident
-    memory} for ``settings`` (resolved :class:`~radiosity_usd.solver.Settings`): every
+    memory} for ``settings`` (resolved :class:`~radiosity_usd.settings.Settings`): every
     mesh's elements (a two-level bake's coarse mesh too) at ``BYTES_PER_ESTIMATED_ELEMENT``,
     and the recorded shots at ``ROW_BYTES_PER_RECEIVER`` per vertex that receives the
     reflectors' shots, at most the solver's ``SHOT_ROWS_BYTES``."""
-    from .solver import SHOT_ROWS_BYTES
-
     elements, elements_c = _mesh_elements(scene, settings)
     receivers = VERTICES_PER_ESTIMATED_ELEMENT * (elements_c if elements_c is not None else elements)
-    rows = int(min(max(SHOT_ROWS_BYTES, 0), ROW_BYTES_PER_RECEIVER * receivers))
+    rows = int(min(max(hybrid.SHOT_ROWS_BYTES, 0), ROW_BYTES_PER_RECEIVER * receivers))
     mesh = int(FIXED_BYTES + BYTES_PER_ESTIMATED_ELEMENT * (elements + (elements_c or 0.0)))
     return {"elements": int(elements), "bytes": mesh + rows, "mesh_bytes": mesh, "rows_bytes": rows}
-
-
-def shot_rows_budget(available: int | None = None) -> int:
-    """Bytes the recorded shots (solver.ShotRows) may keep: ``SHOT_ROWS_BYTES``, less when
-    memory is short: at most half of ``USABLE_SHARE`` of ``available`` (default
-    :func:`available_memory` now), as a recording briefly holds twice its rows.  The
-    recordings are a cache: a shot that finds none casts its rays (the answer differs
-    by the visibility sampling only, docs/scale.md)."""
-    from .solver import SHOT_ROWS_BYTES
-
-    if available is None:
-        available = available_memory()
-    if available is None:
-        return SHOT_ROWS_BYTES
-    return int(max(0, min(SHOT_ROWS_BYTES, 0.5 * USABLE_SHARE * available)))
 
 
 def _mesh_elements(scene, settings):
     """``(output elements, coarse elements or None)``: the mesher's estimates of the
     output mesh and, in a two-level bake, of the coarse mesh (settings resolved)."""
-    from .solver import two_level
-
     h = face_max_edges(scene, settings.max_edge, max_subsource_power=settings.max_subsource_power,
                        min_area=settings.area_threshold)
     elements = float(estimate_elements(scene, h))
@@ -90,43 +70,6 @@ def _mesh_elements(scene, settings):
     return elements, float(estimate_elements(scene, np.maximum(hc, h)))
 
 
-def _parse_bytes(text: str) -> int:
-    t = text.strip().upper().removesuffix("B")
-    scale = {"K": 1 << 10, "M": 1 << 20, "G": 1 << 30, "T": 1 << 40}
-    if t and t[-1] in scale:
-        return int(float(t[:-1]) * scale[t[-1]])
-    return int(float(t))
-
-
-def available_memory() -> int | None:
-    """Bytes a new allocation can get: the smallest of ``RADIOSITY_USD_MEMORY_LIMIT``, the
-    cgroup's remaining limit and the kernel's MemAvailable; None if none is known."""
-    found = []
-    env = os.environ.get(MEMORY_LIMIT_ENV)
-    if env:
-        try:
-            found.append(_parse_bytes(env))
-        except ValueError:
-            raise SolverError(f"{MEMORY_LIMIT_ENV}={env!r}: expected a number of bytes such as 2G or 500M") from None
-    try:
-        with open("/sys/fs/cgroup/memory.max") as f:
-            limit = f.read().strip()
-        if limit != "max":
-            with open("/sys/fs/cgroup/memory.current") as f:
-                found.append(int(limit) - int(f.read().strip()))
-    except (OSError, ValueError):
-        pass
-    try:
-        with open("/proc/meminfo") as f:
-            for line in f:
-                if line.startswith("MemAvailable:"):
-                    found.append(int(line.split()[1]) * 1024)
-                    break
-    except (OSError, ValueError, IndexError):
-        pass
-    return min(found) if found else None
-
-
 def check_memory(scene, settings, *, where: str = "") -> dict:
     """Raise SolverError when the meshes' estimate exceeds the usable memory; returns the
     estimate with ``available`` (bytes or None) added and the recorded shots' part cut to
@@ -135,7 +78,7 @@ def check_memory(scene, settings, *, where: str = "") -> dict:
     avail = available_memory()
     est["available"] = avail
     if avail is not None:
-        est["rows_bytes"] = min(est["rows_bytes"], shot_rows_budget(max(0, avail - est["mesh_bytes"])))
+        est["rows_bytes"] = min(est["rows_bytes"], shot_rows_budget(hybrid.SHOT_ROWS_BYTES, max(0, avail - est["mesh_bytes"])))
         est["bytes"] = est["mesh_bytes"] + est["rows_bytes"]
     if avail is not None and est["mesh_bytes"] > USABLE_SHARE * avail:
         factor = math.sqrt(est["mesh_bytes"] / max(USABLE_SHARE * avail - FIXED_BYTES, 1.0))
@@ -303,13 +246,11 @@ def reflector_seconds(n_shots: int, n_patches: int, vertices: float, k_first: fl
     ``reshoot_share`` of them is recorded (``record_factor`` shots), the rest repeat
     recordings (``row_pair_s`` per pair, ``k_rep`` subsources: the patches that
     shoot most are the large ones).  ``loop_s``: the Python loop around every shot."""
-    from .solver import RECORD_AFTER, SHOT_ROWS_BYTES
-
     pairs_first = model.rays_per_pair * vertices * k_first
     pairs_rep = model.rays_per_pair * vertices * k_rep
-    if SHOT_ROWS_BYTES <= 0 or 13 * pairs_rep > SHOT_ROWS_BYTES:
+    if hybrid.SHOT_ROWS_BYTES <= 0 or 13 * pairs_rep > hybrid.SHOT_ROWS_BYTES:
         return n_shots * (pairs_rep * ray + loop_s)
-    plain = min(n_shots, RECORD_AFTER * n_patches)
+    plain = min(n_shots, hybrid.RECORD_AFTER * n_patches)
     recorded = min(n_shots - plain, int(model.reshoot_share * n_patches))
     repeated = n_shots - plain - recorded
     return ((plain + recorded * model.record_factor) * pairs_first * ray * model.first_ray_share
@@ -339,14 +280,12 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
         shoot  = the lights' shots + reflector_seconds(the other shots)   (bounded by settings.max_shots)
         write  = write_vertex_s * vertices
 
-    A two-level bake (radiosity_usd/twolevel.py) shoots its lights at the output
+    A two-level bake (radiosity_usd/solve/twolevel.py) shoots its lights at the output
     vertices and the other shots at the coarse mesh's (its own elements, vertices
     and subsources; most of them repeated from recordings, :func:`reflector_seconds`),
     and meshes both.  Returns every term (seconds) and
     ``seconds``, their sum.
     """
-    from .twolevel import coarse_subsource_edge, direct_shots
-
     elements, elements_c = _mesh_elements(scene, settings)
     vertices = VERTICES_PER_ESTIMATED_ELEMENT * elements
     light = scene.face_kind[scene.triangle_face] == FACE_KIND_LIGHT

@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import RadiosityError
+from .scene import LUMINANCE
 
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 #: relative-error floor as a fraction of the reference's mean luminance
 RELATIVE_FLOOR = 1e-3
 
@@ -62,7 +62,7 @@ def load_values(path) -> dict:
 
 def delta_e2000(a_lin: np.ndarray, b_lin: np.ndarray) -> np.ndarray:
     """CIE ΔE2000 between two arrays of display-range linear Rec.709 colours (n, 3)."""
-    from .color import _colour
+    from .io.color import _colour
 
     colour = _colour()
     cs = colour.RGB_COLOURSPACES["ITU-R BT.709"]

@@ -43,6 +43,8 @@ from typing import Callable
 
 import numpy as np
 
+from .geometry import newell_normal
+
 from .kernels.ff_methods import COVER_AREA, COVER_CENTRE, WALLACE, WONG, disk_sum_form_factors, hemicube_form_factors
 from .kernels.formfactor import MAX_POLY, point_polygon_form_factors
 
@@ -83,8 +85,7 @@ def polygon_frame(polygon: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     along the first edge.  Raises ValueError for a degenerate polygon.
     """
     poly = np.asarray(polygon, dtype=np.float64)
-    nxt = np.roll(poly, -1, axis=0)
-    newell = np.cross(poly, nxt).sum(axis=0) / 2.0
+    newell = newell_normal(poly, normalize=False) / 2.0
     area = float(np.linalg.norm(newell))
     if not area > 0.0:
         raise ValueError("degenerate source polygon (zero area)")

@@ -28,6 +28,13 @@ COLLINEAR_TOL = 1e-9
 
 
 # --------------------------------------------------------------- single polygons
+def newell_vectors(polygons: np.ndarray) -> np.ndarray:
+    """(f, 3) raw Newell vectors (twice the area vectors, right-hand rule) of (f, k, 3)
+    polygons of k corners each; robust for slightly non-planar polygons."""
+    f = np.asarray(polygons, dtype=np.float64)
+    return np.cross(f, np.roll(f, -1, axis=1)).sum(axis=1)
+
+
 def newell_normal(points: np.ndarray, *, normalize: bool = True) -> np.ndarray:
     """Newell's normal of a polygon (Newell 1972; Sutherland et al. 1974).
 

@@ -83,12 +83,3 @@ def held():
             signal.signal(s, h)
     if pending:
         _raise_for(pending[0])
-
-
-def load_heavy_modules() -> None:
-    """Import pxr (every module the package uses) and the numba-compiled core."""
-    import importlib
-
-    for name in ("Gf", "Kind", "Plug", "Sdf", "Tf", "Usd", "UsdGeom", "UsdLux", "UsdShade", "UsdValidation", "Vt"):
-        importlib.import_module(f"pxr.{name}")
-    importlib.import_module("radiosity_usd.api")

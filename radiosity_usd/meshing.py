@@ -38,13 +38,11 @@ from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
 from .errors import SolverError
-from .scene import FACE_KIND_OCCLUDER, FACE_KIND_SURFACE, Scene
+from .scene import FACE_KIND_OCCLUDER, FACE_KIND_SURFACE, LUMINANCE, Scene
 
 #: relative tolerance of length comparisons in the refinement (rounding-level)
 LENGTH_TOL = 1e-9
 
-#: luminance weights of linear Rec.709, used to rank and stop on scalar power
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 
 @dataclass
@@ -200,7 +198,7 @@ class Forest:
     made (triangle, parent, face; raw ids in creation order) and the current
     leaves.  :func:`_refine` drives it to a uniform maximum edge;
     :meth:`refine_marked` splits chosen leaves once, conformingly (adaptive
-    subdivision, :mod:`radiosity_usd.subdivide`)."""
+    subdivision, :mod:`radiosity_usd.solve.adaptive`)."""
 
     def __init__(self, points, local, tris, tri_face):
         self.pts = points.copy()

@@ -19,9 +19,9 @@ import numpy as np
 
 from .errors import OutputError
 from .kernels.raster import draw_wireframe, rasterize
+from .scene import LUMINANCE
 
 #: luminance weights of linear Rec.709
-LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 
 #: automatic exposure puts this percentile of the covered pixels' luminance at display white
 AUTO_EXPOSURE_PERCENTILE = 99.0
@@ -68,7 +68,7 @@ def auto_exposure(image: np.ndarray, covered: np.ndarray) -> float:
 
 def encode_srgb8(image: np.ndarray, exposure: float) -> np.ndarray:
     """Exposed linear values -> 8-bit sRGB (colour-science's IEC 61966-2-1 encoding)."""
-    from .color import srgb_encode
+    from .io.color import srgb_encode
 
     return np.round(np.clip(srgb_encode(np.clip(image * exposure, 0.0, 1.0)), 0.0, 1.0) * 255.0).astype(np.uint8)
 

@@ -31,6 +31,10 @@ import numpy as np
 from .errors import SceneError
 
 #: a mesh face: occludes, receives, reflects, and emits when its emission > 0
+#: luminance weights of linear Rec.709 (the default working space): scalar power, ranking,
+#: exposure and error measures everywhere use these
+LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
+
 FACE_KIND_SURFACE = 0
 #: a face from a UsdLux light: emits only (neither receives nor occludes)
 FACE_KIND_LIGHT = 1
@@ -125,6 +129,9 @@ class Scene:
     (``radiosity:minElementArea``), NaN where not authored.  ``None`` at
     construction means "all NaN"."""
 
+    source_files: list = field(default_factory=list)
+    """Files besides the USD layers that the reader read (textures, light textures): their
+    resolved paths, in the order first read.  A bake records their hashes (staleness)."""
     textures: list = field(default_factory=list)
     """Decoded ``UsdUVTexture`` images feeding ``diffuseColor``
     (:class:`radiosity_usd.io.textures.Texture`), indexed by ``face_texture``."""

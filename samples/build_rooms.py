@@ -1,4 +1,4 @@
-"""Regenerate the benchmark rooms of issue 3 from radiosity_usd.io.rooms.
+"""Regenerate the benchmark rooms of issue 3 from radiosity_usd.scenes.rooms.
 
     python samples/build_rooms.py            # writes samples/thesis_room.usda, samples/furniture_room.usda
 
@@ -15,7 +15,7 @@ import argparse
 import pathlib
 import sys
 
-from radiosity_usd.io import rooms
+from radiosity_usd.scenes import rooms
 
 HERE = pathlib.Path(__file__).resolve().parent
 

@@ -1,4 +1,4 @@
-"""Regenerate every USD file in samples/ from the builders in radiosity_usd.io.samples.
+"""Regenerate every USD file in samples/ from the builders in radiosity_usd.scenes.samples.
 
     python samples/build_samples.py                      # rewrite the .usda files
     python samples/build_samples.py --corpus-json PATH   # also refresh cornell_box_data.json
@@ -17,7 +17,7 @@ import pathlib
 import shutil
 import sys
 
-from radiosity_usd.io import samples, shadow_scenes
+from radiosity_usd.scenes import samples, shadow_scenes
 
 HERE = pathlib.Path(__file__).resolve().parent
 

@@ -2,7 +2,7 @@
 
     python samples/build_scale.py --out DIR [--cells 12x8] [--lights 8] [--vertices 10000,30000,...]
 
-Writes ``DIR/scale_room.usda`` (radiosity_usd.io.rooms.scale_room: a 24 x 16 x 3.5 m
+Writes ``DIR/scale_room.usda`` (radiosity_usd.scenes.rooms.scale_room: a 24 x 16 x 3.5 m
 room, 96 pieces of furniture, 8 ceiling lights by default) and prints JSON with the
 ``--max-edge`` that meshes it to about each requested number of output vertices.
 
@@ -28,7 +28,7 @@ CALIBRATION_EDGE = 0.5
 
 
 def build(out_dir, *, cells=DEFAULT_CELLS, lights=DEFAULT_LIGHTS) -> pathlib.Path:
-    from radiosity_usd.io.rooms import scale_room
+    from radiosity_usd.scenes.rooms import scale_room
 
     out_dir = pathlib.Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

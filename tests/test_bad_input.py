@@ -17,7 +17,7 @@ from radiosity_usd import Settings, bake
 from radiosity_usd.cli import main
 from radiosity_usd.io.usd_reader import read_stage
 from radiosity_usd.io.usd_writer import validate_output
-from radiosity_usd.solver import solve
+from radiosity_usd.solve import solve
 
 SQUARE = [(0, 0, 0), (1, 0, 0), (1, 1, 0), (0, 1, 0)]
 

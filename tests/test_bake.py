@@ -15,7 +15,7 @@ from pxr import Usd, UsdGeom
 
 from radiosity_usd import Settings, bake
 from radiosity_usd.cli import main
-from radiosity_usd.io import samples
+from radiosity_usd.scenes import samples
 from radiosity_usd.io.usd_writer import validate_output
 
 ROOT = Path(__file__).resolve().parents[1]

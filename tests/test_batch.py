@@ -24,12 +24,19 @@ from radiosity_usd.api import bake
 from radiosity_usd.cli import main
 from radiosity_usd.errors import SchemaError
 from radiosity_usd.io.provenance import check_bake
-from radiosity_usd.progress import BakeProgress, BatchProgress, residual_fraction
+from radiosity_usd.cli.progress import BakeProgress, BatchProgress, residual_fraction
 
 SAMPLES = pathlib.Path(__file__).resolve().parents[1] / "samples"
 #: small samples; max_edge 0.5 m keeps each bake well under a second here
 SMALL = ("cornell_box", "furnace_box", "parallel_squares", "emitter_blocker", "chair_under_light")
 COARSE = 0.5
+
+
+def _sigint_default():
+    """In a child that a test interrupts: Ctrl-C as at a terminal, also when the test run
+    itself was started with SIGINT ignored (``nohup``, a CI runner, ``cmd &``)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
 
 
 def _copy_samples(dest: pathlib.Path, names=SMALL) -> list[pathlib.Path]:
@@ -343,7 +350,7 @@ settings = {{ maxEdge = 0.03 }}
     report = tmp_path / "r.json"
     proc = subprocess.Popen([sys.executable, "-m", "radiosity_usd.cli", "batch", str(cfg), "--workers", "1",
                              "--verbose", "--report", str(report)],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, preexec_fn=_sigint_default)
     lines = []
     try:
         for line in proc.stderr:  # not a terminal: plain lines; wait for the slow job to start

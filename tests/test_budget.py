@@ -11,11 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from radiosity_usd import budget, solver
+from radiosity_usd import budget, memory
+from radiosity_usd.solve import hybrid as solver
+from radiosity_usd.solve import solve
 from radiosity_usd.io.usd_reader import read_stage
 from radiosity_usd.kernels.shoot import select_subsources
 from radiosity_usd.meshing import LUMINANCE, build_receiver_mesh
-from radiosity_usd.solver import Settings, build_occluders
+from radiosity_usd.accel import build_occluders
+from radiosity_usd.settings import Settings
 
 SAMPLES = Path(__file__).resolve().parents[1] / "samples"
 
@@ -200,12 +203,12 @@ def test_short_memory_shrinks_the_recordings_and_never_stops_a_bake_for_them(the
     limit = int(1.02 * est["mesh_bytes"] / budget.USABLE_SHARE)
     monkeypatch.setattr(budget, "available_memory", lambda: limit)
     checked = budget.check_memory(thesis, s)  # does not raise
-    assert checked["rows_bytes"] == min(est["rows_bytes"], budget.shot_rows_budget(limit - est["mesh_bytes"]))
+    assert checked["rows_bytes"] == min(est["rows_bytes"], memory.shot_rows_budget(solver.SHOT_ROWS_BYTES, limit - est["mesh_bytes"]))
     assert checked["rows_bytes"] < est["rows_bytes"]
-    assert budget.shot_rows_budget(limit) == int(min(solver.SHOT_ROWS_BYTES, 0.5 * budget.USABLE_SHARE * limit))
-    assert budget.shot_rows_budget(10**15) == solver.SHOT_ROWS_BYTES
+    assert memory.shot_rows_budget(solver.SHOT_ROWS_BYTES, limit) == int(min(solver.SHOT_ROWS_BYTES, 0.5 * budget.USABLE_SHARE * limit))
+    assert memory.shot_rows_budget(solver.SHOT_ROWS_BYTES, 10**15) == solver.SHOT_ROWS_BYTES
     # the solver's recordings keep within the budget it finds
-    monkeypatch.setattr(budget, "available_memory", lambda: 3_000_000)
-    sol = solver.solve(thesis, Settings(max_edge=0.5, max_shots=60))
+    monkeypatch.setattr(memory, "available_memory", lambda: 3_000_000)
+    sol = solve(thesis, Settings(max_edge=0.5, max_shots=60))
     assert 0 < sol.stats["recorded_shots"]
-    assert sol.stats["shot_rows_peak_bytes"] <= budget.shot_rows_budget() == 1_200_000
+    assert sol.stats["shot_rows_peak_bytes"] <= memory.shot_rows_budget(solver.SHOT_ROWS_BYTES) == 1_200_000

@@ -164,10 +164,11 @@ def test_skipping_hidden_faces_keeps_the_exact_shadow(faces, culls):
 
 def test_a_bake_skipping_hidden_faces_gives_the_same_light(monkeypatch):
     # the lights' shot of a furnished sample, exact penumbrae, with and without the skip
-    from radiosity_usd import solver
+    from radiosity_usd.solve import hybrid as solver
     from radiosity_usd.io.usd_reader import read_stage
     from radiosity_usd.meshing import LUMINANCE
-    from radiosity_usd.solver import Settings, solve
+    from radiosity_usd.settings import Settings
+    from radiosity_usd.solve import solve
 
     scene = read_stage(str(__import__("pathlib").Path(__file__).parents[1] / "samples" / "chair_under_light.usda"))
     settings = Settings(max_edge=0.05, max_shots=1, penumbra="exact")

@@ -9,12 +9,13 @@ import math
 import numpy as np
 import pytest
 
-from radiosity_usd import cli_diagnose
+from radiosity_usd.cli import diagnose as cli_diagnose
 from radiosity_usd.diagnose import (
     RECEIVER_AREA, CrossSection, cross_section_maps, energy_map, exact_visible_form_factors, obstacle_polygon,
     relative_error, segments_blocked, source_polygon,
 )
-from radiosity_usd.io.images import LUMA, colour_scale, read_image, write_exr, write_png
+from radiosity_usd.io.images import colour_scale, read_image, write_exr, write_png
+from radiosity_usd.scene import LUMINANCE as LUMA
 
 
 # ---------------------------------------------------------------- brute force over the source

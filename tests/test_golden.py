@@ -184,7 +184,7 @@ def test_parallel_squares_golden_values_are_the_analytic_answer():
     its receiver's irradiance (radiance primvar is B / pi = 0) comes from the stats, so
     check the physics through a fresh bake's solution at every receiver vertex."""
     from radiosity_usd.io.usd_reader import read_stage
-    from radiosity_usd.solver import solve
+    from radiosity_usd.solve import solve
 
     d = GOLDEN / "parallel_squares"
     settings = Settings(**json.loads((d / "settings.json").read_text()))

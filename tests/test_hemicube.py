@@ -26,16 +26,11 @@ from radiosity_usd.kernels.hemicube import (
 from radiosity_usd.kernels.shoot import pretest_and_rays
 from radiosity_usd.meshing import build_receiver_mesh
 from radiosity_usd.scene import scene_from_polygons
-from radiosity_usd import solver
-from radiosity_usd.solver import (
-    HEMICUBE_INVISIBLE_RADIUS,
-    Settings,
-    build_occluders,
-    occluder_faces,
-    solve,
-    vertex_faces,
-    visibility_cost,
-)
+from radiosity_usd.solve import hybrid as solver
+from radiosity_usd.accel import build_occluders, occluder_faces
+from radiosity_usd.settings import Settings
+from radiosity_usd.solve import solve
+from radiosity_usd.solve.hybrid import HEMICUBE_INVISIBLE_RADIUS, vertex_faces, visibility_cost
 
 SAMPLES = pathlib.Path(__file__).resolve().parents[1] / "samples"
 
@@ -212,7 +207,7 @@ def test_thesis_room_modes_agree_shot_by_shot(monkeypatch):
     """The first shots of the thesis room (issue 3's scene: lights, then wall
     and furniture patches as shooters) give bit-identical radiosity with and
     without the pre-test, and the pre-test decides most pairs."""
-    from radiosity_usd.io import rooms
+    from radiosity_usd.scenes import rooms
 
     # every shot cast anew: a recorded shot (solver.ShotRows) sees from other points
     monkeypatch.setattr(solver, "SHOT_ROWS_BYTES", 0)
@@ -255,6 +250,22 @@ def test_modes_give_identical_radiosity(R, monkeypatch):
     assert hyb.stats["pretest_visible"] + hyb.stats["pretest_invisible"] > 0
 
 
+def test_modes_agree_with_recorded_shots_in_the_default_configuration():
+    """Recorded shots on (the default): a patch that shot before repeats its rows in every
+    visibility mode, and the shots that are cast (lights, first shots) classify the same
+    pairs visible, so the three modes give the same radiosity."""
+    scene = _room_with_blocker()
+    base = dict(max_edge=0.12, tolerance=1e-3)
+    ref = solve(scene, Settings(visibility="rays", **base))
+    assert ref.stats["repeated_shots"] > 0  # the recordings are in use
+    for mode in ("hemicube+rays", "auto"):
+        got = solve(scene, Settings(visibility=mode, **base))
+        assert got.stats["repeated_shots"] == ref.stats["repeated_shots"]
+        assert _max_rel(got.radiosity, ref.radiosity) <= 1e-12, mode
+    hyb = solve(scene, Settings(visibility="hemicube+rays", **base))
+    assert hyb.stats["hemicube_shots"] > 0  # the pre-test did run on the cast shots
+
+
 def test_auto_picks_what_the_cost_model_predicts():
     # few pairs: the hemicube set-up is not worth it (thesis Fig. 4.1, 796 vertices)
     r, h = visibility_cost(800, 4, 200, 128, 0.2)
@@ -291,7 +302,7 @@ def test_settings_and_cli_flags():
 
 
 def test_room_samples_mesh_to_the_stated_sizes():
-    from radiosity_usd.io import rooms
+    from radiosity_usd.scenes import rooms
 
     thesis = read_stage(SAMPLES / "thesis_room.usda")
     assert thesis.n_faces == 97

@@ -5,7 +5,7 @@
 * parallel squares: a black emitter (radiosity 1) over a receiver of
   reflectance 0.5; no interreflection reaches the receiver twice, so its
   radiosity is 0.5 F(point -> emitter), Howell B-3 at every point and C-11
-  (0.199825) on area average (radiosity_usd.io.samples, numpy closed forms).
+  (0.199825) on area average (radiosity_usd.scenes.samples, numpy closed forms).
 
 Tolerances are stated per method and setting; they are the methods' own
 errors (hemicube aliasing and point sampling at the shooter's centre, Eq. 4
@@ -22,13 +22,13 @@ import numpy as np
 import pytest
 
 from radiosity_usd.errors import SolverError
-from radiosity_usd.io.samples import parallel_squares_form_factor, point_to_parallel_rectangle_form_factor
-from radiosity_usd.methods import (
-    HemicubeScene, _mesh, disk_cut, hemicube_element_form_factors, solve_wallace, wallace_vertex_form_factors,
-)
+from radiosity_usd.scenes.samples import parallel_squares_form_factor, point_to_parallel_rectangle_form_factor
+from radiosity_usd.solve.receivers import uniform_mesh as _mesh
+from radiosity_usd.solve.methods import HemicubeScene, disk_cut, hemicube_element_form_factors, solve_wallace, wallace_vertex_form_factors
 from radiosity_usd.kernels.methods import hemicube_delta_form_factors
 from radiosity_usd.scene import scene_from_polygons
-from radiosity_usd.solver import SOLVER_METHODS, Settings, solve
+from radiosity_usd.settings import SOLVER_METHODS, Settings
+from radiosity_usd.solve import solve
 
 BOX = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
 INWARD = [[0, 1, 2, 3], [4, 7, 6, 5], [0, 4, 5, 1], [1, 5, 6, 2], [2, 6, 7, 3], [3, 7, 4, 0]]
@@ -175,7 +175,8 @@ def test_double_sided_receiver_gets_light_on_the_side_facing_the_shooter():
                                 reflectance=[[0.0] * 3, [0.5] * 3, [0.5] * 3],
                                 emission=[[1.0] * 3, [0.0] * 3, [0.0] * 3], double_sided=[False, True, False])
     for method in ("hemicube", "wallace"):
-        sol = solve(scene, Settings(method=method, max_edge=0.5, tolerance=1e-6, hemicube_resolution=64))
+        extra = dict(hemicube_resolution=64) if method == "hemicube" else {}
+        sol = solve(scene, Settings(method=method, max_edge=0.5, tolerance=1e-6, **extra))
         m = sol.mesh
         top = (m.vertex_face == 1) & (m.vertex_side == 0)
         bottom = (m.vertex_face == 1) & (m.vertex_side == 1)
@@ -224,8 +225,8 @@ def test_results_do_not_depend_on_thread_count():
     try:
         for t in (1, saved):
             numba.set_num_threads(t)
-            out.append([solve(scene, Settings(method=m, max_edge=0.2, tolerance=1e-6, hemicube_resolution=32)).radiosity
-                        for m in ("hemicube", "wallace")])
+            out.append([solve(scene, Settings(method=m, max_edge=0.2, tolerance=1e-6, **extra)).radiosity
+                        for m, extra in (("hemicube", dict(hemicube_resolution=32)), ("wallace", {}))])
     finally:
         numba.set_num_threads(saved)
     for a, b in zip(*out):
@@ -236,7 +237,7 @@ def test_results_do_not_depend_on_thread_count():
 def test_bake_method_from_cli_flag_and_stage(tmp_path):
     from radiosity_usd.api import bake, resolve_bake_settings
     from radiosity_usd.cli import build_parser
-    from radiosity_usd.io.samples import furnace_box
+    from radiosity_usd.scenes.samples import furnace_box
     from radiosity_usd.io.usd_view import open_stage, read_radiance_by_prim
 
     src = furnace_box(tmp_path / "box.usda")
@@ -289,7 +290,7 @@ def _two_rects(receiver, emitter):
 
 def place_blocker(tmp_path_factory, shift=0.0):
     """samples' emitter_with_blocker (§3.3), the receiver's reflectance set to 0.5; exact by polygon clipping."""
-    from radiosity_usd.io.samples import emitter_with_blocker
+    from radiosity_usd.scenes.samples import emitter_with_blocker
     from radiosity_usd.io.usd_reader import read_stage
 
     path = emitter_with_blocker(tmp_path_factory.mktemp("blocker") / "b.usda", blocker_shift=shift, receiver_divisions=4)
@@ -522,9 +523,9 @@ def test_methods_errors_at_the_failure_places_are_recorded(tmp_path_factory):
 
 def test_exact_reference_matches_the_closed_form_of_the_blocker_scene():
     # tests/exact_reference.py (polygon clipping + Lambert's contour integral) against the
-    # rectangle closed forms of radiosity_usd.io.samples (Howell B-3 by inclusion-exclusion)
+    # rectangle closed forms of radiosity_usd.scenes.samples (Howell B-3 by inclusion-exclusion)
     from exact_reference import polygon_form_factor, visible_form_factors
-    from radiosity_usd.io.samples import emitter_with_blocker_irradiance
+    from radiosity_usd.scenes.samples import emitter_with_blocker_irradiance
 
     rng = np.random.default_rng(3)
     xy = rng.uniform(-1.5, 1.5, (120, 2))
@@ -567,7 +568,7 @@ def test_chart_writes_png_and_svg(tmp_path):
 
 
 def test_chart_command_is_registered_and_needs_the_benchmark(tmp_path):
-    from radiosity_usd import cli_chart
+    from radiosity_usd.cli import chart as cli_chart
     from radiosity_usd.cli import build_parser
     from radiosity_usd.errors import RadiosityError
 

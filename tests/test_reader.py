@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
-from radiosity_usd.color import blackbody_rgb
+from radiosity_usd.io.color import blackbody_rgb
 from radiosity_usd.errors import SceneError
 from radiosity_usd.io.usd_reader import read_stage
 from radiosity_usd.scene import DEFAULT_REFLECTANCE, FACE_KIND_LIGHT, FACE_KIND_SURFACE

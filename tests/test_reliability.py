@@ -16,7 +16,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings as hsettings, strategies as st
 
 from radiosity_usd.scene import scene_from_polygons
-from radiosity_usd.solver import Settings, solve
+from radiosity_usd.settings import Settings
+from radiosity_usd.solve import solve
 
 ROOT = Path(__file__).resolve().parents[1]
 SAMPLES = ROOT / "samples"
@@ -26,6 +27,12 @@ SAMPLES = ROOT / "samples"
 def _quad(centre, u, v):
     c, u, v = map(np.asarray, (centre, u, v))
     return [c - u - v, c + u - v, c + u + v, c - u + v]
+
+def _sigint_default():
+    """In a child that a test interrupts: Ctrl-C as at a terminal, also when the test run
+    itself was started with SIGINT ignored (``nohup``, a CI runner, ``cmd &``)."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
 
 
 @st.composite
@@ -117,7 +124,7 @@ def test_random_scene_results_do_not_depend_on_the_thread_count(tmp_path):
     script = (
         "import sys, numpy as np\n"
         "from radiosity_usd.scene import scene_from_polygons\n"
-        "from radiosity_usd.solver import Settings, solve\n"
+        "from radiosity_usd import Settings\nfrom radiosity_usd.solve import solve\n"
         "p = np.load(sys.argv[1]); n = len(p) // 4\n"
         "rho = np.full((n, 3), 0.6); rho[0] = 0\n"
         "e = np.zeros((n, 3)); e[0] = 1\n"
@@ -156,7 +163,7 @@ def test_an_interrupted_bake_leaves_no_partial_output(tmp_path, sig):
     seen = {"absent": 0, "complete": 0}
     for k, frac in enumerate((0.15, 0.4, 0.6, 0.75, 0.85, 0.92, 0.97)):
         target = tmp_path / f"cut{k}.usda"
-        proc = subprocess.Popen(_bake_cmd(target), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(_bake_cmd(target), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=_sigint_default)
         time.sleep(frac * full)
         proc.send_signal(sig)
         _, err = proc.communicate(timeout=120)
@@ -176,6 +183,7 @@ def test_a_signal_during_start_up_is_raised_once_the_imports_are_done():
     C++ module loader leaves pxr half initialised), and raised when the block ends."""
     from radiosity_usd import interrupts
 
+    before = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
     reached_end = False
     with pytest.raises(interrupts.Terminated):
         with interrupts.held():
@@ -188,7 +196,8 @@ def test_a_signal_during_start_up_is_raised_once_the_imports_are_done():
             os.kill(os.getpid(), signal.SIGINT)
             time.sleep(0.05)
     assert not isinstance(info.value, interrupts.Terminated)
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handlers restored
+    # handlers restored: whatever they were (SIG_IGN when the run was started with SIGINT ignored)
+    assert (signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)) == before
 
 
 def test_ctrl_c_at_any_moment_of_start_up_stops_the_bake(tmp_path):
@@ -206,7 +215,7 @@ def test_ctrl_c_at_any_moment_of_start_up_stops_the_bake(tmp_path):
         full = time.perf_counter() - t0
     for k, frac in enumerate(np.linspace(0.03, 0.7, 14)):
         target = tmp_path / f"cut{k}.usda"
-        proc = subprocess.Popen(_bake_cmd(target), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+        proc = subprocess.Popen(_bake_cmd(target), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, preexec_fn=_sigint_default)
         time.sleep(frac * full)
         sent = time.time()
         proc.send_signal(signal.SIGINT)
@@ -228,7 +237,8 @@ import json, random, re, sys, traceback
 from pathlib import Path
 from radiosity_usd.errors import RadiosityError
 from radiosity_usd.io.usd_reader import read_stage
-from radiosity_usd.solver import Settings, solve
+from radiosity_usd.settings import Settings
+from radiosity_usd.solve import solve
 
 files, n, seed, tmp = sys.argv[1].split(","), int(sys.argv[2]), int(sys.argv[3]), Path(sys.argv[4])
 rng = random.Random(seed)

@@ -18,7 +18,7 @@ import pytest
 from pxr import Gf, Usd, UsdGeom, UsdLux, UsdShade
 
 from radiosity_usd.errors import OutputError, SchemaError
-from radiosity_usd.io import samples
+from radiosity_usd.scenes import samples
 
 SAMPLES_DIR = pathlib.Path(__file__).resolve().parents[1] / "samples"
 SAMPLE_FILES = ("cornell_box.usda", "furnace_box.usda", "parallel_squares.usda", "emitter_blocker.usda",

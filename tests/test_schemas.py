@@ -30,7 +30,7 @@ from radiosity_usd.io.usd_settings import (
     settings_defaults,
 )
 from radiosity_usd.scene import FACE_KIND_LIGHT, FACE_KIND_OCCLUDER, FACE_KIND_SURFACE, scene_from_polygons
-from radiosity_usd.solver import SOLVER_METHODS, VISIBILITY_METHODS, Settings
+from radiosity_usd.settings import SOLVER_METHODS, VISIBILITY_METHODS, Settings
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA_SOURCE = ROOT / "schemas" / "schema.usda"
@@ -482,3 +482,24 @@ def test_scene_validate_checks_kinds_and_per_face_sizes(edit, needle):
     edit(s)
     with pytest.raises(SceneError, match=needle):
         s.validate()
+
+
+def test_the_readme_plugin_path_lets_plain_usd_find_the_schemas():
+    """The README's usdview route: PXR_PLUGINPATH_NAME at the package's schemas folder,
+    in a process that never imports radiosity_usd."""
+    import os
+    import subprocess
+    import sys
+
+    import radiosity_usd
+
+    folder = os.path.join(os.path.dirname(radiosity_usd.__file__), "schemas")
+    probe = ("from pxr import Usd; r = Usd.SchemaRegistry(); "
+             "print(r.FindConcretePrimDefinition('RadiositySettings') is not None, "
+             "r.FindAppliedAPIPrimDefinition('RadiosityAPI') is not None)")
+    env = {k: v for k, v in os.environ.items() if k != "PXR_PLUGINPATH_NAME"}
+    without = subprocess.run([sys.executable, "-c", probe], env=env, capture_output=True, text=True, check=True)
+    assert without.stdout.split() == ["False", "False"]
+    with_path = subprocess.run([sys.executable, "-c", probe], env={**env, "PXR_PLUGINPATH_NAME": folder},
+                               capture_output=True, text=True, check=True)
+    assert with_path.stdout.split() == ["True", "True"]

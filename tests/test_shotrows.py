@@ -9,10 +9,12 @@ import numpy as np
 import pytest
 
 from naive import naive_occluded
-from radiosity_usd import solver
+from radiosity_usd.solve import hybrid as solver
 from radiosity_usd.kernels.shoot import MAX_VIS, record_rows, row_lengths, select_subsources, vis_points, vis_weights
 from radiosity_usd.meshing import LUMINANCE, build_receiver_mesh
-from radiosity_usd.solver import Settings, build_occluders, solve
+from radiosity_usd.accel import build_occluders
+from radiosity_usd.settings import Settings
+from radiosity_usd.solve import solve
 from test_solver import blocker_room, box_scene
 
 

@@ -10,7 +10,8 @@ import pytest
 from naive import naive_occluded
 from radiosity_usd.formfactors import analytic
 from radiosity_usd.scene import scene_from_polygons
-from radiosity_usd.solver import Settings, solve
+from radiosity_usd.settings import Settings
+from radiosity_usd.solve import solve
 
 BOX = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
 INWARD = [[0, 1, 2, 3], [4, 7, 6, 5], [0, 4, 5, 1], [1, 5, 6, 2], [2, 6, 7, 3], [3, 7, 4, 0]]

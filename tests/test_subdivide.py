@@ -19,9 +19,10 @@ from radiosity_usd.kernels.shadow import LIT, PENUMBRA, UMBRA
 from radiosity_usd.errors import SolverError
 from radiosity_usd.meshing import LUMINANCE
 from radiosity_usd.scene import scene_from_polygons
-from radiosity_usd.solver import Settings, solve
-from radiosity_usd.subdivide import (AdaptiveOptions, ShadowBSP, VolumeSet, classify, merge_shadow_trees,
-                                     shadow_fragments, shadow_volumes, solve_adaptive)
+from radiosity_usd.settings import Settings
+from radiosity_usd.solve import solve
+from radiosity_usd.shadow_volumes import ShadowBSP, VolumeSet, classify, merge_shadow_trees, shadow_fragments, shadow_volumes
+from radiosity_usd.solve.adaptive import AdaptiveOptions, solve_adaptive
 
 # ------------------------------------------------------------------ helpers
 
@@ -540,7 +541,7 @@ def test_form_factor_threshold_refines_until_every_element_is_below_it():
     patch, F(S -> e) = F(c_e -> S) a_e / A_S, is at most t: checked against an
     independent quadrature of the point-to-square kernel.  Elements far from
     the source stay coarse."""
-    from radiosity_usd.subdivide import AdaptiveOptions, solve_adaptive
+    from radiosity_usd.solve.adaptive import AdaptiveOptions, solve_adaptive
 
     half, zr, t = 0.1, 0.3, 0.01
     pts = np.array(_square(0, 0, 0, half, True) + _square(0, 0, zr, 1.0, False), float)

@@ -9,10 +9,10 @@ import pytest
 from pxr import Gf, Sdf, Usd, UsdGeom, UsdLux, UsdShade
 
 from radiosity_usd import Settings, bake
-from radiosity_usd.color import convert_color
+from radiosity_usd.io.color import convert_color
 from radiosity_usd.io.usd_reader import read_stage
 from radiosity_usd.io.usd_writer import validate_output
-from radiosity_usd.solver import solve
+from radiosity_usd.solve import solve
 
 W, H = 8, 4
 
@@ -276,7 +276,7 @@ def test_convert_color_matches_openusd_for_every_named_space():
 def test_blackbody_6500k_light_is_what_colour_science_gives(tmp_path):
     """enableColorTemperature 6500 K: the light's RGB is colour-science's colour of a
     6500 K blackbody (Planck's law integrated with the CIE 1931 2 degree observer),
-    normalised to luminance 1 (documented in radiosity_usd/color.py), times intensity."""
+    normalised to luminance 1 (documented in radiosity_usd/io/color.py), times intensity."""
     import colour
 
     stage = Usd.Stage.CreateNew(str(tmp_path / "k.usda"))
@@ -403,3 +403,45 @@ def test_cli_frames(tmp_path):
     attr = stage.GetPrimAtPath("/World/Floor").GetAttribute("primvars:displayColor")
     assert list(attr.GetTimeSamples()) == [2.0, 3.0]
     assert main(["bake", str(src), "-o", str(tmp_path / "bad.usda"), "--frames", "3:2", "-q"]) == 1
+
+
+def test_a_bake_whose_texture_changed_is_stale(tmp_path, capsys):
+    """``check`` and the batch's skipping hash every file the bake read: the layers, the
+    textures and the light textures, and compare the tool's version."""
+    from radiosity_usd import batch
+    from radiosity_usd.cli import main
+    from radiosity_usd.io.provenance import check_bake
+    from radiosity_usd.io.usd_writer import read_custom_layer_data
+
+    write_image(tmp_path / "grad.exr", gradient(), oiio.FLOAT)
+    src = textured_floor(tmp_path)
+    out = tmp_path / "baked.usda"
+    bake(src, out, Settings(max_edge=0.5, tolerance=0.01))
+    rec = read_custom_layer_data(out)["radiosity_usd"]["input"]
+    assert rec["file_paths"] == [str((tmp_path / "grad.exr").resolve())]
+    assert check_bake(out) == []
+    job = batch.Job(index=0, input=str(src), output=str(out), overrides={"max_edge": 0.5, "tolerance": 0.01})
+    assert batch.up_to_date(job)[0]
+    # same size, other texels: only the texture's bytes changed, not the layer's
+    write_image(tmp_path / "grad.exr", gradient(scale=0.7), oiio.FLOAT)
+    reasons = check_bake(out)
+    assert any("grad.exr has changed" in r for r in reasons), reasons
+    assert not any("input layer" in r for r in reasons)
+    fresh, why, _ = batch.up_to_date(job)
+    assert not fresh and "grad.exr" in why
+    capsys.readouterr()
+    assert main(["check", str(out)]) == 3
+    assert "grad.exr" in capsys.readouterr().out
+    (tmp_path / "grad.exr").unlink()
+    assert any("grad.exr no longer exists" in r for r in check_bake(out))
+
+
+def test_a_bake_by_another_version_is_stale(tmp_path, monkeypatch):
+    from radiosity_usd.io import provenance
+
+    write_image(tmp_path / "grad.exr", gradient(), oiio.FLOAT)
+    out = tmp_path / "baked.usda"
+    bake(textured_floor(tmp_path), out, Settings(max_edge=0.5, tolerance=0.01))
+    assert provenance.check_bake(out) == []
+    monkeypatch.setattr(provenance, "__version__", "99.0")
+    assert any("this is 99.0" in r for r in provenance.check_bake(out))

@@ -1,4 +1,4 @@
-"""Two-level shooting (radiosity_usd/twolevel.py) and power-centred visibility rays."""
+"""Two-level shooting (radiosity_usd/solve/twolevel.py) and power-centred visibility rays."""
 
 from __future__ import annotations
 
@@ -10,8 +10,11 @@ import pytest
 from radiosity_usd.kernels.shoot import node_ray_origins
 from radiosity_usd.meshing import LUMINANCE, build_nested_meshes, build_receiver_mesh
 from radiosity_usd.scene import scene_from_polygons
-from radiosity_usd.solver import Settings, build_occluders, solve, shoot_progressive, two_level
-from radiosity_usd.twolevel import coarse_elements, interpolate, interpolation, light_schedule, transfer_unshot
+from radiosity_usd.accel import build_occluders
+from radiosity_usd.settings import Settings, two_level
+from radiosity_usd.solve import solve
+from radiosity_usd.solve.hybrid import shoot_progressive
+from radiosity_usd.solve.twolevel import coarse_elements, interpolate, interpolation, light_schedule, transfer_unshot
 from test_solver import blocker_room, box_scene
 
 
@@ -229,7 +232,7 @@ def test_exact_penumbrae_make_the_lights_cut_nearly_irrelevant():
     """Why a two-level bake's lights' shots may take the coarse subsources: with exact
     penumbrae the blocker room's direct light barely moves from 1,024 subsources to 16;
     with 2 it does (vertices in the penumbra are missed)."""
-    from radiosity_usd.twolevel import LIGHT_SUBSOURCES, coarse_subsource_edge, direct_shots
+    from radiosity_usd.solve.twolevel import LIGHT_SUBSOURCES, coarse_subsource_edge, direct_shots
 
     scene = blocker_room()
     mesh = build_receiver_mesh(scene, 0.05)

@@ -133,7 +133,7 @@ def test_bad_stage_setting_is_one_clear_line(tmp_path, capsys):
 
 
 def test_occluder_only_mesh_casts_a_shadow_but_is_not_baked(tmp_path):
-    from radiosity_usd.io import samples
+    from radiosity_usd.scenes import samples
 
     base = samples.emitter_with_blocker(tmp_path / "b.usda", receiver_divisions=6)
     src = tmp_path / "occ.usda"

@@ -30,7 +30,6 @@ SCALE_STOPS = np.array([
 #: Colour of undefined (NaN) values.
 NAN_COLOUR = (0.5, 0.5, 0.5)
 #: Rec. 709 luminance weights, used to check the scale is monotone.
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 
 # 3 x 5 digit glyphs for the legend when OpenImageIO has no font to render text with
 _GLYPHS = {

@@ -3,9 +3,10 @@
 ``input_layers(path)`` lists every layer the composed input stage uses (root
 layer, sublayers, references, payloads, clips that composed), each with its
 resolved file path and the SHA-256 of that file's bytes (a layer inside a
-``.usdz`` package is hashed as the package file).  The list goes into the
-baked layer's ``customLayerData`` and ``check_bake`` compares it with the
-files as they are now.
+``.usdz`` package is hashed as the package file).  ``source_files`` does the same
+for the other files the reader read (textures, light textures).  Both lists and
+the tool's version go into the baked layer's ``customLayerData``, and
+``check_bake`` compares them with the files and the tool as they are now.
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ import os
 from pxr import Sdf, Usd
 
 from ..errors import SceneError
+from ..version import __version__
 
 
 def file_sha256(path: str) -> str:
@@ -36,6 +38,22 @@ def _layer_file(layer: Sdf.Layer) -> str | None:
     if real.endswith("]") and "[" in real:
         real = real[: real.index("[")]
     return real if os.path.isfile(real) else None
+
+
+def _package_file(path: str) -> str:
+    """The file holding ``path``: a file inside a package ("/p/pkg.usdz[tex.png]") is the package."""
+    return path[: path.index("[")] if path.endswith("]") and "[" in path else path
+
+
+def source_files(paths) -> list[dict]:
+    """``[{"path", "sha256"}, ...]`` of the files behind ``paths`` (resolved asset paths; a
+    file inside a package stands for the package), those that exist, in the given order."""
+    out = {}
+    for p in paths:
+        f = os.path.abspath(_package_file(os.fspath(p)))
+        if f not in out and os.path.isfile(f):
+            out[f] = {"path": f, "sha256": file_sha256(f)}
+    return list(out.values())
 
 
 def input_layers(path) -> list[dict]:
@@ -75,11 +93,19 @@ def check_bake(path) -> list[str]:
     if not recorded:
         return [f"{path}: records no input layers; cannot tell whether it is up to date"]
     reasons = []
+    if data.get("version") != __version__:
+        reasons.append(f"baked by radiosity_usd {data.get('version', '(unknown)')}, this is {__version__}")
     for p, sha in sorted(recorded.items()):
         if not os.path.isfile(p):
             reasons.append(f"input layer {p} no longer exists")
         elif file_sha256(p) != sha:
             reasons.append(f"input layer {p} has changed since the bake")
+    files = dict(zip(list(inp.get("file_paths", [])), list(inp.get("file_sha256", []))))
+    for p, sha in sorted(files.items()):
+        if not os.path.isfile(p):
+            reasons.append(f"input file {p} no longer exists")
+        elif file_sha256(p) != sha:
+            reasons.append(f"input file {p} has changed since the bake")
     root = data.get("input", {}).get("path")
     if root and os.path.isfile(root) and not reasons:
         now = {d["path"] for d in input_layers(root)}

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import OpenImageIO as oiio
 
-from ..color import DEFAULT_COLOR_SPACE, convert_color
+from .color import DEFAULT_COLOR_SPACE, convert_color
 
 #: wrap modes of UsdUVTexture, as the codes the sampling kernel takes
 WRAP_CODES = {"repeat": 0, "mirror": 1, "clamp": 2, "black": 3, "useMetadata": 0}

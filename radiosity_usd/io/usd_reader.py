@@ -54,7 +54,7 @@ from dataclasses import dataclass, replace
 import numpy as np
 from pxr import Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade
 
-from ..color import DEFAULT_COLOR_SPACE, blackbody_rgb, color_space, convert_color
+from .color import DEFAULT_COLOR_SPACE, blackbody_rgb, color_space, convert_color
 from ..errors import RadiosityError, SceneError, SchemaError
 from ..geometry import face_quality, polygon_area, triangulate_faces
 from ..scene import (
@@ -243,9 +243,15 @@ class _StageReader:
         self._cs_cache = Usd.ColorSpaceHashCache()
         self.working = self._working_space()
         self.textures: list = []
+        self.source_files: list[str] = []
         self._texture_keys: dict[tuple, int | None] = {}
 
     # ------------------------------------------------------------- plumbing
+    def _read_file(self, path: str) -> None:
+        """Note a file besides the layers that the bake depends on (``Scene.source_files``)."""
+        if path not in self.source_files:
+            self.source_files.append(path)
+
     def warn(self, message: str) -> None:
         line = _one_line(message)
         self.warnings.append(line)
@@ -954,6 +960,8 @@ class _StageReader:
                tuple(np.asarray(val("bias", (0, 0, 0, 0)), float).ravel()),
                str(val("wrapS", "useMetadata")), str(val("wrapT", "useMetadata")),
                st_primvar, None if transform is None else tuple(transform.ravel()))
+        if resolved:
+            self._read_file(resolved)
         if key not in self._texture_keys:
             index = None
             if not resolved:
@@ -1218,6 +1226,7 @@ class _StageReader:
         resolved = asset.resolvedPath or ""
         space = str(attr.GetColorSpace()) if attr.HasColorSpace() else None
         if resolved:
+            self._read_file(resolved)
             try:
                 tex = load_texture(resolved, label=str(path), file_space_override=space, working_space=self.working)
             except (TextureReadError, RadiosityError) as exc:
@@ -1281,6 +1290,7 @@ class _StageReader:
             corner_st=cat([np.full((b.vertices.shape[0], 2), np.nan) if b.corner_st is None else b.corner_st
                            for b in blocks], np.float64, (2,)),
             textures=list(self.textures),
+            source_files=list(self.source_files),
             color_space=self.working,
             meshes=meshes,
             lights=lights,

@@ -4,7 +4,7 @@ Two steps, kept apart so the CLI can record where every value came from:
 
 * :func:`read_stage_settings` returns the *authored* values of the stage's
   ``RadiositySettings`` prim (schema fallbacks are not included), keyed by the
-  snake_case names of :class:`radiosity_usd.solver.Settings` fields;
+  snake_case names of :class:`radiosity_usd.settings.Settings` fields;
 * :func:`resolve_settings` starts from the schema fallbacks, lays the stage
   values over them, then the command-line overrides (``None`` = not given), and
   validates the result.
@@ -32,13 +32,12 @@ the prim and the attribute (or the override).
 from __future__ import annotations
 
 import logging
-import math
-import operator
 import re
 
 from pxr import Sdf, Usd
 
 from ..errors import SchemaError
+from ..settings import check_value
 from .schema_registry import SETTINGS_TYPE, register
 from .usd_reader import _open_stage
 
@@ -49,9 +48,6 @@ SETTINGS_PRIM_KEY = "radiosity_usd:settingsPrim"
 
 #: keys that are output options (for the writer), not solver settings
 OUTPUT_KEYS = ("flatten",)
-
-_LENGTHS = ("max_edge", "max_subsource_edge", "indirect_max_edge", "ray_epsilon")
-
 
 def _snake(name: str) -> str:
     return re.sub(r"(?<!^)(?=[A-Z])", "_", name).lower()
@@ -199,59 +195,8 @@ def resolve_settings(stage_values: dict, overrides: dict) -> dict:
 
 
 def check_setting(key: str, value, where: str):
-    """``value`` converted to the type of setting ``key``; SchemaError naming ``where`` if it is bad."""
-    def bad(what: str):
-        return SchemaError(f"{where} must be {what}, got {value!r}")
-
+    """``value`` converted to the type of setting ``key``; SchemaError naming ``where`` if it is bad
+    (the bounds are :func:`radiosity_usd.settings.check_value`'s)."""
     if key not in _ATTRIBUTE_OF:
         raise SchemaError(f"{where}: unknown setting {key!r} (known: {', '.join(sorted(_ATTRIBUTE_OF))})")
-
-    if key in ("method", "visibility", "subdivision", "penumbra"):
-        tokens = allowed_tokens(key)
-        if not isinstance(value, str) or str(value) not in tokens:
-            raise bad(f"one of {', '.join(tokens)}")
-        return str(value)
-    if key == "flatten":
-        if not isinstance(value, bool):
-            raise bad("a bool")
-        return value
-    if key in ("max_shots", "bsp_seed", "hemicube_resolution", "hemicube_visible_radius"):
-        if isinstance(value, bool):
-            raise bad("an integer")
-        try:
-            v = operator.index(value)
-        except TypeError:
-            raise bad("an integer") from None
-        if key == "hemicube_resolution" and not (8 <= v <= 8192 and v % 2 == 0):
-            raise bad("an even integer in [8, 8192]")
-        if key == "hemicube_visible_radius":
-            if not -1 <= v <= 4:
-                raise bad("an integer in [-1, 4]")
-        elif v < 0:
-            raise bad("an integer >= 0")
-        return v
-    if isinstance(value, bool):
-        raise bad("a number")
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise bad("a number") from None
-    if not math.isfinite(v):
-        raise bad("finite")
-    if key == "tolerance" and not 0 < v < 1:
-        raise bad("in (0, 1)")
-    if key == "max_subsource_power" and not 0 < v <= 1:
-        raise bad("in (0, 1]")
-    if key == "form_factor_threshold" and not 0 < v <= 1:
-        raise bad("in (0, 1]")
-    if key == "crease_angle" and not 0 <= v <= 180:
-        raise bad("an angle in [0, 180] degrees")
-    if key in _LENGTHS and not v > 0:
-        raise bad("a positive length in metres")
-    if key == "area_threshold" and not v > 0:
-        raise bad("a positive area in square metres")
-    if key == "near_distance" and not v > 0:
-        raise bad("a positive normalised distance")
-    if key == "penumbra_tolerance" and not 0 < v < 1:
-        raise bad("in (0, 1)")
-    return v
+    return check_value(key, value, where, SchemaError)

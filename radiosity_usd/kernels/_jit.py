@@ -33,3 +33,10 @@ def pjit(*args, **kwargs):
 
 
 prange = numba.prange
+
+
+def set_threads(n: int) -> int:
+    """Run parallel kernels on ``n`` threads (at most numba's maximum); returns the number set."""
+    n = max(1, min(int(n), numba.config.NUMBA_NUM_THREADS))
+    numba.set_num_threads(n)
+    return n

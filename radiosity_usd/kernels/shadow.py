@@ -4,7 +4,7 @@ Shadow volumes are convex polyhedra given as lists of planes ``[nx, ny, nz, w]``
 (unit normal), the inside being ``n . x < w`` for every plane.  A list of
 volumes is a flat ``(K, 4)`` plane array with ``start``/``count`` per volume.
 
-A shadow BSP tree (:class:`radiosity_usd.subdivide.ShadowBSP`) is flattened to
+A shadow BSP tree (:class:`radiosity_usd.solve.adaptive.ShadowBSP`) is flattened to
 ``plane (N, 4)``, ``front (N,)``, ``back (N,)``: a child ``>= 0`` is a node,
 ``LEAF_OUT`` / ``LEAF_IN`` are the thesis' *out* and *in* leaves (Fig. 5.2);
 ``n . x >= w`` goes to the front child.

@@ -45,6 +45,7 @@ import numpy as np
 from pxr import Gf, Kind, Sdf, Tf, Usd, UsdGeom, UsdLux, UsdShade, Vt
 
 from ..errors import OutputError, SceneError, SchemaError
+from ..geometry import newell_vectors
 
 __all__ = [
     "CORNELL_LIGHT_REPRESENTATIONS",
@@ -459,7 +460,7 @@ def cornell_box(path: PathLike, *, light="emissive_mesh", light_offset=0.1, worl
     params = dict(light=light, light_offset=float(light_offset), world_transform=world_transform)
     _finish(stage, root, "cornell_box", params, {},
             "Cornell Box built from the measured data at %s (geometry in mm, Y up), by "
-            "radiosity_usd.io.samples.cornell_box. diffuseColor = linear sRGB of the measured reflectance under "
+            "radiosity_usd.scenes.samples.cornell_box. diffuseColor = linear sRGB of the measured reflectance under "
             "D65; light emission = linear sRGB of the measured light spectrum (relative units). The emissive "
             "light quad is lowered %g mm below the ceiling plane to avoid coplanar faces. Data: Cornell "
             "University Program of Computer Graphics, 'provided for public use'." % (CORNELL_SOURCE, light_offset))
@@ -571,7 +572,7 @@ def _define_mesh(stage, path, points, face_counts, face_indices, material, *, do
 
 def _finish(stage, root, builder, params, analytic, doc):
     stage.GetRootLayer().documentation = doc
-    info = {"builder": f"radiosity_usd.io.samples.{builder}",
+    info = {"builder": f"radiosity_usd.scenes.samples.{builder}",
             "parameters": {k: _to_vt(v) for k, v in params.items() if v is not None}}
     if analytic:
         info["analytic"] = {k: _to_vt(v) for k, v in analytic.items()}
@@ -662,10 +663,8 @@ def _check_blocker_geometry(emitter_size, blocker_size, blocker_height, receiver
 
 
 def _newell_normals(faces):
-    # area vectors of (f, k, 3) polygons by Newell's method (right-hand rule);
-    # robust for the slightly non-planar published Cornell left wall
-    f = np.asarray(faces, dtype=np.float64)
-    return 0.5 * np.cross(f, np.roll(f, -1, axis=1)).sum(axis=1)
+    # area vectors of (f, k, 3) polygons (robust for the slightly non-planar published Cornell left wall)
+    return 0.5 * newell_vectors(faces)
 
 
 def _check_faces_face(faces, point, *, toward, what):

@@ -213,8 +213,8 @@ def bake_progress(input_path, overrides: dict, *, verbose: bool = False, quiet: 
         return None
     tolerance = 1e-3
     if mode == BAR:
-        from .api import resolve_bake_settings
-        from .errors import RadiosityError
+        from ..api import resolve_bake_settings
+        from ..errors import RadiosityError
 
         try:  # the bar is full at the tolerance the bake will use (stage settings, then flags)
             tolerance = resolve_bake_settings(input_path, overrides)[0].tolerance

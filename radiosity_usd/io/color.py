@@ -12,7 +12,7 @@ import warnings
 
 import numpy as np
 
-from .errors import SchemaError
+from ..errors import SchemaError
 
 
 

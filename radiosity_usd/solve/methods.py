@@ -1,6 +1,6 @@
 """Whole-solver form-factor methods besides the hybrid (``Settings.method``; thesis ch. 3 and §4.4).
 
-* ``"hybrid"`` (default, :func:`radiosity_usd.solver.solve`): the thesis' ch. 4
+* ``"hybrid"`` (default, :mod:`radiosity_usd.solve.hybrid`): the thesis' ch. 4
   solver, vertex radiosity, subsources by the §3.4 guidelines, Baum's analytic
   form factor, BSP rays (optionally the hemicube pre-test).
 * ``"hemicube"`` (:func:`solve_hemicube`): Cohen & Greenberg (1985) with
@@ -14,10 +14,9 @@
   ray-traced *vertex* radiosity, the shooting patch cut into disks, each disk
   one BSP ray and thesis Eq. 4.
 
-Both return the same :class:`~radiosity_usd.solver.Solution` as the hybrid, on
-the same :class:`~radiosity_usd.meshing.ReceiverMesh`, so writer, ``render``
-and ``compare`` work unchanged.  The convergence rule is the hybrid's: stop
-when the unshot power is below ``Settings.tolerance`` of the emitted power.
+Both are :class:`~radiosity_usd.solve.loop.Shots` strategies of the one
+progressive loop, on the same textured :class:`~radiosity_usd.meshing.ReceiverMesh`
+as the hybrid, and return the same :class:`~radiosity_usd.solve.loop.Solution`.
 """
 
 from __future__ import annotations
@@ -27,14 +26,17 @@ import time
 
 import numpy as np
 
-from .errors import SolverError
-from .kernels.methods import (
+from ..accel import build_occluders
+from ..errors import SolverError
+from ..kernels.methods import (
     element_to_vertex, hemicube_delta_form_factors, hemicube_receive, hemicube_slot_form_factors,
     render_item_buffers, wallace_shoot,
 )
-from .kernels.shoot import gather_to_elements, node_unshot, select_subsources
-from .meshing import LUMINANCE, ReceiverMesh, build_receiver_mesh
-from .scene import FACE_KIND_LIGHT, FACE_KIND_OCCLUDER, Scene
+from ..kernels.shoot import gather_to_elements, node_unshot, select_subsources
+from ..meshing import LUMINANCE, ReceiverMesh
+from ..scene import FACE_KIND_LIGHT, FACE_KIND_OCCLUDER, Scene
+from .loop import Shots, Solution, check_radiosity, progressive
+from .receivers import uniform_mesh
 
 #: memory for the item buffers of one batch of hemicubes (bytes)
 HEMICUBE_BATCH_BYTES = 64 << 20
@@ -46,20 +48,10 @@ HEMICUBE_MAX_BATCH = 32
 BATCH_POWER_SHARE = 0.5
 
 
-def _mesh(scene: Scene, settings):
-    return build_receiver_mesh(scene, settings.max_edge, crease_angle_deg=settings.crease_angle,
-                               max_subsource_power=settings.max_subsource_power, min_area=settings.area_threshold)
-
-
 def _finish_stats(stats, mesh, t0, t_mesh, t_prep, t_end, method):
     stats.update(time_mesh_s=t_mesh - t0, time_bsp_s=t_prep - t_mesh, time_shoot_s=t_end - t_prep,
                  vertices=mesh.n_vertices, elements=mesh.n_elements, method=method)
     return stats
-
-
-def _check_result(values):
-    if not np.all(np.isfinite(values)) or np.any(values < 0):
-        raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
 
 
 # ------------------------------------------------------------------ hemicube
@@ -112,7 +104,8 @@ class HemicubeScene:
         # shooting elements: centre, normal (the emitting side), area
         self.elem_centre = np.ascontiguousarray(corners.mean(axis=1))
         self.elem_normal = np.ascontiguousarray(mesh.node_normal[leaf])
-        self.elem_rho = np.ascontiguousarray(mesh.vertex_reflectance[mesh.element_vertices[:, 0]])
+        # an element reflects the mean of its vertices' reflectance (textures vary across it)
+        self.elem_rho = np.ascontiguousarray(mesh.vertex_reflectance[mesh.element_vertices].mean(axis=1))
         self.elem_recv = np.ascontiguousarray(mesh.vertex_receiver[mesh.element_vertices[:, 0]])
 
 
@@ -134,80 +127,84 @@ def hemicube_element_form_factors(hs: HemicubeScene, elements: np.ndarray, resol
     return F
 
 
-def solve_hemicube(scene: Scene, settings, *, progress=None, observer=None):
-    """Cohen & Greenberg hemicube radiosity with progressive shooting on elements (see module doc).
+class HemicubeShots(Shots):
+    """Element radiosity by hemicubes at the shooting elements' centres (see module doc)."""
 
-    ``settings`` is a resolved :class:`~radiosity_usd.solver.Settings`; its
-    ``hemicube_resolution`` is the pixels along a face's edge.  ``stats["shots"]``
-    counts shooting elements (hemicubes).
-    """
-    from .solver import Solution
+    def __init__(self, scene: Scene, mesh: ReceiverMesh, settings):
+        self.mesh, self.settings = mesh, settings
+        self.hs = hs = HemicubeScene(scene, mesh)
+        self.R = R = int(settings.hemicube_resolution)
+        self.dff = hemicube_delta_form_factors(R)
+        self.batch = batch = max(1, min(HEMICUBE_MAX_BATCH, HEMICUBE_BATCH_BYTES // (5 * R * R * 12)))
+        self.ids = np.empty((batch, 5, R, R), np.int32)
+        self.depth = np.empty((batch, 5, R, R))
+        self.F = np.empty((batch, hs.n_slots))
+        self.area = mesh.element_area
+        self.unshot = mesh.element_emission.copy()
+        self.element_radiosity = mesh.element_emission.copy()
+        self.d_rad = np.zeros((mesh.n_elements, 3))
+        self.lum = LUMINANCE.copy()
+        self.power = self.area * (self.unshot @ self.lum)
+        self.emitted = float(self.power.sum())
 
-    t0 = time.perf_counter()
-    mesh = _mesh(scene, settings)
-    t_mesh = time.perf_counter()
-    hs = HemicubeScene(scene, mesh)
-    R = int(settings.hemicube_resolution)
-    dff = hemicube_delta_form_factors(R)
-    batch = max(1, min(HEMICUBE_MAX_BATCH, HEMICUBE_BATCH_BYTES // (5 * R * R * 12)))
-    ids = np.empty((batch, 5, R, R), np.int32)
-    depth = np.empty((batch, 5, R, R))
-    F = np.empty((batch, hs.n_slots))
-    t_prep = time.perf_counter()
-    E, V = mesh.n_elements, mesh.n_vertices
-    area = mesh.element_area
-    unshot = mesh.element_emission.copy()
-    radiosity = mesh.element_emission.copy()
-    d_rad = np.zeros((E, 3))
-    lum = LUMINANCE.copy()
-    power = area * (unshot @ lum)
-    emitted = float(power.sum())
-    stats = dict(shots=0, rays=0, subsources=0, hemicubes=0, emitted_power_w=emitted, residual=0.0, converged=True,
-                 visibility="hemicube", hemicube_resolution=R)
-    vertex_b = np.empty((V, 3))
-    if E == 0 or emitted <= 0.0:
-        _finish_stats(stats, mesh, t0, t_mesh, t_prep, time.perf_counter(), "hemicube")
-        return Solution(mesh=mesh, radiosity=mesh.vertex_emission.copy(), settings=settings, stats=stats)
-    shots = 0
-    while True:
-        residual = float(power.sum()) / emitted
-        if residual < settings.tolerance:
-            break
-        if shots >= settings.max_shots:
-            stats["converged"] = False
-            break
+    def residual(self) -> float:
+        return float(self.power.sum()) / self.emitted if self.emitted > 0 else 0.0
+
+    def next(self, remaining: int):
         # the elements with the most unshot power shoot together (one batch of hemicubes)
-        k = min(batch, settings.max_shots - shots, E)
+        power, E = self.power, self.mesh.n_elements
+        k = min(self.batch, remaining, E)
         top = np.argpartition(-power, k - 1)[:k] if k < E else np.arange(E)
         top = top[np.argsort(-power[top], kind="stable")]
         top = top[power[top] >= BATCH_POWER_SHARE * power[top[0]]]
-        top = top[power[top] > 0.0]
-        k = top.shape[0]
+        return top[power[top] > 0.0]
+
+    def shoot(self, top) -> int:
+        hs, R, k = self.hs, self.R, top.shape[0]
         render_item_buffers(np.ascontiguousarray(hs.elem_centre[top]), np.ascontiguousarray(hs.elem_normal[top]), R,
-                            settings.ray_epsilon, hs.v0, hs.e1, hs.e2, ids[:k], depth[:k])
-        hemicube_slot_form_factors(ids[:k], dff, hs.n_slots, F[:k])
-        u = np.ascontiguousarray(unshot[top])
-        hemicube_receive(F[:k], np.ascontiguousarray(hs.elem_centre[top]), np.ascontiguousarray(area[top]), u,
-                         hs.front, hs.back, hs.point, hs.normal, area, hs.elem_rho, hs.elem_recv, d_rad)
-        unshot[top] = 0.0
-        unshot += d_rad
-        radiosity += d_rad
-        power = area * (unshot @ lum)
-        shots += k
-        if progress is not None:
-            progress(shots, float(power.sum()) / emitted)
-        if observer is not None:
-            element_to_vertex(mesh.element_vertices, area, radiosity, V, vertex_b)
-            observer(shots, float(power.sum()) / emitted, mesh,
-                     np.where(mesh.vertex_receiver[:, None], vertex_b, mesh.vertex_emission))
-    _check_result(radiosity)
-    element_to_vertex(mesh.element_vertices, area, radiosity, V, vertex_b)
-    # emitters that do not receive (lights) keep their own emission at their vertices
-    out = np.where(mesh.vertex_receiver[:, None], vertex_b, mesh.vertex_emission)
-    stats.update(shots=shots, hemicubes=shots, residual=residual, time_receive_s=time.perf_counter() - t_prep)
+                            self.settings.ray_epsilon, hs.v0, hs.e1, hs.e2, self.ids[:k], self.depth[:k])
+        hemicube_slot_form_factors(self.ids[:k], self.dff, hs.n_slots, self.F[:k])
+        u = np.ascontiguousarray(self.unshot[top])
+        hemicube_receive(self.F[:k], np.ascontiguousarray(hs.elem_centre[top]), np.ascontiguousarray(self.area[top]),
+                         u, hs.front, hs.back, hs.point, hs.normal, self.area, hs.elem_rho, hs.elem_recv, self.d_rad)
+        self.unshot[top] = 0.0
+        self.unshot += self.d_rad
+        self.element_radiosity += self.d_rad
+        self.power = self.area * (self.unshot @ self.lum)
+        return k
+
+    def radiosity(self) -> np.ndarray:
+        """Vertex values: the area-weighted mean of the adjacent elements'; emitters that
+        do not receive (lights) keep their own emission at their vertices."""
+        mesh = self.mesh
+        vertex_b = np.empty((mesh.n_vertices, 3))
+        element_to_vertex(mesh.element_vertices, self.area, self.element_radiosity, mesh.n_vertices, vertex_b)
+        return np.ascontiguousarray(np.where(mesh.vertex_receiver[:, None], vertex_b, mesh.vertex_emission))
+
+
+def solve_hemicube(scene: Scene, settings, *, progress=None, observer=None):
+    """Cohen & Greenberg hemicube radiosity with progressive shooting on elements (see module doc).
+
+    ``settings`` is a resolved :class:`~radiosity_usd.settings.Settings`; its
+    ``hemicube_resolution`` is the pixels along a face's edge.  ``stats["shots"]``
+    counts shooting elements (hemicubes).
+    """
+    t0 = time.perf_counter()
+    mesh = uniform_mesh(scene, settings)
+    t_mesh = time.perf_counter()
+    shots = HemicubeShots(scene, mesh, settings)
+    t_prep = time.perf_counter()
+    stats = dict(shots=0, rays=0, subsources=0, hemicubes=0, emitted_power_w=shots.emitted, residual=0.0,
+                 converged=True, visibility="hemicube", hemicube_resolution=shots.R)
+    if mesh.n_elements == 0 or shots.emitted <= 0.0:
+        _finish_stats(stats, mesh, t0, t_mesh, t_prep, time.perf_counter(), "hemicube")
+        return Solution(mesh=mesh, radiosity=mesh.vertex_emission.copy(), settings=settings, stats=stats)
+    loop = progressive(shots, settings.tolerance, settings.max_shots, progress=progress, observer=observer)
+    check_radiosity(shots.element_radiosity)
+    stats.update(loop, hemicubes=loop["shots"], time_receive_s=time.perf_counter() - t_prep)
     _finish_stats(stats, mesh, t0, t_mesh, t_prep, time.perf_counter(), "hemicube")
-    sol = Solution(mesh=mesh, radiosity=np.ascontiguousarray(out), settings=settings, stats=stats)
-    sol.element_radiosity = radiosity  # the method's own unknowns, for diagnostics
+    sol = Solution(mesh=mesh, radiosity=shots.radiosity(), settings=settings, stats=stats)
+    sol.element_radiosity = shots.element_radiosity  # the method's own unknowns, for diagnostics
     return sol
 
 
@@ -232,6 +229,70 @@ def disk_cut(mesh: ReceiverMesh, patch: int, disks: int) -> np.ndarray:
     return np.array(sorted([n for _, n in heap] + leaves), np.int32)
 
 
+class WallaceShots(Shots):
+    """Ray-traced vertex radiosity, each shot's patch cut into disks (see :func:`solve_wallace`)."""
+
+    def __init__(self, mesh: ReceiverMesh, bsp, settings, disks: int | None):
+        self.mesh, self.bsp, self.settings, self.disks = mesh, bsp, settings, disks
+        V = mesh.n_vertices
+        self.unshot = mesh.element_emission.copy()
+        self.received = np.zeros((V, 3))
+        self.d_rad = np.zeros((V, 3))
+        self.f_total = np.zeros(V)
+        self.rays = np.zeros(V, np.int64)
+        self.node_u = np.zeros((mesh.node_area.shape[0], 3))
+        self.subs = np.empty(max(1, mesh.node_area.shape[0]), np.int32)
+        self.lum = LUMINANCE.copy()
+        self.patch_start = mesh.patch_leaf_start.astype(np.int64)
+        self.elem_power = mesh.element_area * (self.unshot @ self.lum)
+        self.emitted = float(self.elem_power.sum())
+        self.max_power = settings.max_subsource_power * self.emitted
+        self.cuts = {}
+        self.total_rays = self.total_subs = 0
+        self._patch_power = None
+
+    def residual(self) -> float:
+        if self.emitted <= 0:
+            return 0.0
+        self._patch_power = np.add.reduceat(self.elem_power, self.patch_start)
+        return float(self._patch_power.sum()) / self.emitted
+
+    def next(self, remaining: int):
+        return int(np.argmax(self._patch_power))
+
+    def shoot(self, p: int) -> int:
+        mesh, settings, bsp, node_u = self.mesh, self.settings, self.bsp, self.node_u
+        ns, ne = int(mesh.patch_node_start[p]), int(mesh.patch_node_stop[p])
+        node_unshot(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, self.unshot, mesh.node_area,
+                    node_u)
+        if self.disks is None:
+            k = select_subsources(mesh.patch_roots[p], mesh.node_area, mesh.node_edge, node_u,
+                                  mesh.node_child_start, mesh.node_child_count, mesh.node_children,
+                                  self.lum, self.max_power, settings.max_subsource_edge, self.subs)
+            cut = self.subs[:k].copy()
+        else:
+            if p not in self.cuts:
+                self.cuts[p] = disk_cut(mesh, p, int(self.disks))
+            cut = self.cuts[p]
+        wallace_shoot(mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
+                      np.ascontiguousarray(mesh.node_centroid[cut]), np.ascontiguousarray(mesh.node_normal[cut]),
+                      np.ascontiguousarray(mesh.node_area[cut]), np.ascontiguousarray(node_u[cut]),
+                      settings.ray_epsilon,
+                      bsp.node_plane, bsp.node_front, bsp.node_back, bsp.node_first, bsp.node_count, bsp.node_tris,
+                      bsp.v0, bsp.e1, bsp.e2, self.d_rad, self.f_total, self.rays)
+        l0, l1 = int(mesh.patch_leaf_start[p]), int(mesh.patch_leaf_stop[p])
+        self.unshot[l0:l1] = 0.0
+        gather_to_elements(mesh.element_vertices, self.d_rad, self.unshot)
+        self.received += self.d_rad
+        self.elem_power = mesh.element_area * (self.unshot @ self.lum)
+        self.total_rays += int(self.rays.sum())
+        self.total_subs += int(cut.shape[0])
+        return 1
+
+    def radiosity(self) -> np.ndarray:
+        return self.mesh.vertex_emission + self.received
+
+
 def solve_wallace(scene: Scene, settings, *, disks: int | None = None, progress=None, observer=None):
     """Wallace et al.'s ray-traced vertex radiosity with disk form factors (thesis Eq. 4/5).
 
@@ -242,86 +303,30 @@ def solve_wallace(scene: Scene, settings, *, disks: int | None = None, progress=
     (``max_subsource_power``, ``max_subsource_edge``, aspect), as the hybrid.
     Each disk: centroid, area and the mean unshot radiosity of its elements.
     """
-    from .solver import Solution, build_occluders
-
     if disks is not None and not (isinstance(disks, (int, np.integer)) and disks >= 1):
         raise SolverError(f"disks must be an integer >= 1, got {disks!r}")
     t0 = time.perf_counter()
-    mesh = _mesh(scene, settings)
+    mesh = uniform_mesh(scene, settings)
     t_mesh = time.perf_counter()
     bsp = build_occluders(scene, settings.bsp_seed)
     t_prep = time.perf_counter()
-    E, V = mesh.n_elements, mesh.n_vertices
-    unshot = mesh.element_emission.copy()
-    received = np.zeros((V, 3))
-    d_rad = np.zeros((V, 3))
-    f_total = np.zeros(V)
-    rays = np.zeros(V, np.int64)
-    node_u = np.zeros((mesh.node_area.shape[0], 3))
-    subs = np.empty(max(1, mesh.node_area.shape[0]), np.int32)
-    lum = LUMINANCE.copy()
-    patch_start = mesh.patch_leaf_start.astype(np.int64)
-    elem_power = mesh.element_area * (unshot @ lum)
-    emitted = float(elem_power.sum())
-    stats = dict(shots=0, rays=0, subsources=0, emitted_power_w=emitted, residual=0.0, converged=True,
+    shots = WallaceShots(mesh, bsp, settings, disks)
+    stats = dict(shots=0, rays=0, subsources=0, emitted_power_w=shots.emitted, residual=0.0, converged=True,
                  visibility="rays", disks=disks if disks is not None else "guidelines")
-    if E == 0 or emitted <= 0.0:
+    if mesh.n_elements == 0 or shots.emitted <= 0.0:
         _finish_stats(stats, mesh, t0, t_mesh, t_prep, time.perf_counter(), "wallace")
         return Solution(mesh=mesh, radiosity=mesh.vertex_emission.copy(), settings=settings, stats=stats)
-    cuts = {}
-    max_power = settings.max_subsource_power * emitted
-    shots = total_rays = total_subs = 0
-    vpos = mesh.vertex_sample
-    while True:
-        patch_power = np.add.reduceat(elem_power, patch_start)
-        residual = float(patch_power.sum()) / emitted
-        if residual < settings.tolerance:
-            break
-        if shots >= settings.max_shots:
-            stats["converged"] = False
-            break
-        p = int(np.argmax(patch_power))
-        ns, ne = int(mesh.patch_node_start[p]), int(mesh.patch_node_stop[p])
-        node_unshot(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, unshot, mesh.node_area, node_u)
-        if disks is None:
-            k = select_subsources(mesh.patch_roots[p], mesh.node_area, mesh.node_edge, node_u,
-                                  mesh.node_child_start, mesh.node_child_count, mesh.node_children,
-                                  lum, max_power, settings.max_subsource_edge, subs)
-            cut = subs[:k].copy()
-        else:
-            if p not in cuts:
-                cuts[p] = disk_cut(mesh, p, int(disks))
-            cut = cuts[p]
-        wallace_shoot(vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
-                      np.ascontiguousarray(mesh.node_centroid[cut]), np.ascontiguousarray(mesh.node_normal[cut]),
-                      np.ascontiguousarray(mesh.node_area[cut]), np.ascontiguousarray(node_u[cut]),
-                      settings.ray_epsilon,
-                      bsp.node_plane, bsp.node_front, bsp.node_back, bsp.node_first, bsp.node_count, bsp.node_tris,
-                      bsp.v0, bsp.e1, bsp.e2, d_rad, f_total, rays)
-        l0, l1 = int(mesh.patch_leaf_start[p]), int(mesh.patch_leaf_stop[p])
-        unshot[l0:l1] = 0.0
-        gather_to_elements(mesh.element_vertices, d_rad, unshot)
-        received += d_rad
-        elem_power = mesh.element_area * (unshot @ lum)
-        shots += 1
-        total_rays += int(rays.sum())
-        total_subs += int(cut.shape[0])
-        if progress is not None:
-            progress(shots, float(elem_power.sum()) / emitted)
-        if observer is not None:
-            observer(shots, float(elem_power.sum()) / emitted, mesh, mesh.vertex_emission + received)
-    _check_result(received)
-    stats.update(shots=shots, rays=total_rays, subsources=total_subs, residual=residual,
+    loop = progressive(shots, settings.tolerance, settings.max_shots, progress=progress, observer=observer)
+    check_radiosity(shots.received)
+    stats.update(loop, rays=shots.total_rays, subsources=shots.total_subs,
                  time_receive_s=time.perf_counter() - t_prep, bsp_nodes=int(bsp.n_nodes),
                  occluder_triangles=int(bsp.v0.shape[0]))
     _finish_stats(stats, mesh, t0, t_mesh, t_prep, time.perf_counter(), "wallace")
-    return Solution(mesh=mesh, radiosity=mesh.vertex_emission + received, settings=settings, stats=stats)
+    return Solution(mesh=mesh, radiosity=shots.radiosity(), settings=settings, stats=stats)
 
 
 def wallace_vertex_form_factors(scene: Scene, mesh: ReceiverMesh, settings, patch: int, disks: int | None = None):
     """(V,) point form factor of every vertex to ``patch`` as :func:`solve_wallace` uses it (diagnostics, tests)."""
-    from .solver import build_occluders
-
     bsp = build_occluders(scene, settings.bsp_seed)
     ns, ne = int(mesh.patch_node_start[patch]), int(mesh.patch_node_stop[patch])
     node_u = np.zeros((mesh.node_area.shape[0], 3))

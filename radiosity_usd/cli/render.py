@@ -19,7 +19,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 
 def run(args) -> int:
-    from .render import render
+    from ..render import render
 
     res = render(args.input, args.output, camera=args.camera, width=args.width, height=args.height,
                  wireframe=args.wireframe, time=args.time, exposure=args.exposure)

@@ -18,7 +18,7 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
-    from .compare import compare, write_error_map
+    from ..compare import compare, write_error_map
 
     c = compare(args.a, args.b)
     print(json.dumps(c.summary()))

@@ -15,7 +15,7 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
-    from .io.provenance import check_bake
+    from ..io.provenance import check_bake
 
     reasons = check_bake(args.input)
     if reasons:

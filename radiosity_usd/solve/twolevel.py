@@ -30,11 +30,14 @@ from dataclasses import replace
 
 import numpy as np
 
-from .errors import SolverError
-from .kernels.surface import locate
-from .meshing import LUMINANCE, ReceiverMesh, build_nested_meshes
-from .scene import Scene
-from .surface_values import apply_textures
+from ..accel import build_occluders, occluder_faces
+from ..errors import SolverError
+from ..kernels.surface import locate
+from ..meshing import LUMINANCE, ReceiverMesh
+from ..scene import Scene
+from .hybrid import shoot_progressive, stage_stats
+from .loop import Solution, check_radiosity
+from .receivers import nested_meshes
 
 
 def coarse_elements(fine: ReceiverMesh, coarse: ReceiverMesh, node_parent: np.ndarray) -> np.ndarray:
@@ -131,17 +134,11 @@ def direct_shots(settings):
 
 def solve_two_level(scene: Scene, settings, *, progress=None, observer=None):
     """The uniform hybrid bake with bounced light received on a mesh of max edge
-    ``settings.indirect_max_edge`` (settings resolved, :func:`radiosity_usd.solver.two_level`)."""
-    from .solver import Solution, build_occluders, occluder_faces, shoot_progressive, stage_stats
-
+    ``settings.indirect_max_edge`` (settings resolved, :func:`radiosity_usd.settings.two_level`)."""
     coarse_edge = settings.indirect_max_edge
     coarse_sub = coarse_subsource_edge(settings)
     t0 = time.perf_counter()
-    coarse, fine, parent = build_nested_meshes(
-        scene, coarse_edge, settings.max_edge, crease_angle_deg=settings.crease_angle,
-        max_subsource_power=settings.max_subsource_power, min_area=settings.area_threshold)
-    apply_textures(scene, coarse)
-    apply_textures(scene, fine)
+    coarse, fine, parent = nested_meshes(scene, settings)
     cmap = coarse_elements(fine, coarse, parent)
     idx, w = interpolation(fine, coarse, cmap)
     t_mesh = time.perf_counter()
@@ -173,8 +170,7 @@ def solve_two_level(scene: Scene, settings, *, progress=None, observer=None):
                                first_shot=st1["shots"])
     radiosity = direct + bounced()
     t_end = time.perf_counter()
-    if not np.all(np.isfinite(radiosity)) or np.any(radiosity < 0):
-        raise SolverError("the solution contains negative or non-finite radiosity; please report this scene")
+    check_radiosity(radiosity)
     stats = dict(st2)
     for key in ("rays", "subsources", "time_receive_s", "time_penumbra_s", "penumbra_vertex_shots",
                 "penumbra_clips", "penumbra_clip_fallbacks", "rays_recorded", "repeated_shots", "recorded_shots"):

@@ -15,10 +15,10 @@ import argparse
 import importlib.util
 from pathlib import Path
 
-from .errors import RadiosityError
+from ..errors import RadiosityError
 
 #: the benchmark script, relative to the package's parent directory (a source checkout)
-SCRIPT = Path(__file__).resolve().parents[1] / "benchmarks" / "speed_accuracy.py"
+SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "speed_accuracy.py"
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:

@@ -40,11 +40,11 @@ def add_parser(subparsers):
 
 
 def run(args) -> int:
-    from .batch import Interrupted, load_config, run_batch, write_report
+    from ..batch import Interrupted, load_config, run_batch, write_report
     from .progress import BatchProgress, choose_mode, describe_record
 
     if args.scheduler and args.workers is not None:
-        from .errors import SchemaError
+        from ..errors import SchemaError
 
         raise SchemaError("give --workers (local processes) or --scheduler (a Dask cluster), not both")
     config = load_config(args.config)

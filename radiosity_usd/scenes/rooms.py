@@ -1,6 +1,6 @@
 """Furnished rooms for the visibility benchmarks (thesis §4.4, issue 3).
 
-Same conventions as :mod:`radiosity_usd.io.samples` (Z up, metres,
+Same conventions as :mod:`radiosity_usd.scenes.samples` (Z up, metres,
 ``UsdPreviewSurface`` materials whose ``diffuseColor`` is rho and
 ``emissiveColor`` the radiance L_e in W sr^-1 m^-2, fronts by the right-hand
 rule, one file per call, provenance in ``customLayerData``).  The rooms are
@@ -142,7 +142,7 @@ def _furnish(stage, rng, mats, nx, ny, *, digits):
 
 def _finish(stage, builder, params, doc):
     stage.GetRootLayer().documentation = doc
-    info = {"builder": f"radiosity_usd.io.rooms.{builder}",
+    info = {"builder": f"radiosity_usd.scenes.rooms.{builder}",
             "parameters": {k: _to_vt(v) for k, v in params.items() if v is not None}}
     stage.GetRootLayer().customLayerData = {PROVENANCE_KEY: info}
 

@@ -15,8 +15,8 @@ from __future__ import annotations
 import argparse
 import sys
 
-from .errors import RadiosityError
-from .formfactors import DISKS, FORM_FACTOR_METHODS, HEMICUBE_RESOLUTION
+from ..errors import RadiosityError
+from ..formfactors import DISKS, FORM_FACTOR_METHODS, HEMICUBE_RESOLUTION
 
 
 def _positive(text: str) -> float:
@@ -48,7 +48,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
 def run(args: argparse.Namespace) -> int:
     """Make the maps; 0 on success, 1 on a RadiosityError or bad value (one line on stderr)."""
-    from .diagnose import cross_section_maps, write_cross_section
+    from ..diagnose import cross_section_maps, write_cross_section
 
     try:
         if args.resolution < 2:
@@ -68,7 +68,7 @@ def run(args: argparse.Namespace) -> int:
 
 
 def main(argv=None) -> int:
-    """Stand-alone entry (``python -m radiosity_usd.cli_diagnose cross-section ...``)."""
+    """Stand-alone entry (``python -m radiosity_usd.cli.diagnose cross-section ...``)."""
     p = argparse.ArgumentParser(prog="radiosity-usd")
     sub = p.add_subparsers(dest="command", required=True)
     add_parser(sub)

@@ -13,17 +13,28 @@ import json
 import logging
 import sys
 
-from . import __version__, interrupts
-from .errors import RadiosityError
+from .. import interrupts
+from ..version import __version__
+from ..errors import RadiosityError
+
+
+def _load_heavy_modules() -> None:
+    """Import pxr (every module the package uses) and the numba-compiled core, inside
+    :func:`radiosity_usd.interrupts.held` (a signal during an import is raised after it)."""
+    import importlib
+
+    for name in ("Gf", "Kind", "Plug", "Sdf", "Tf", "Usd", "UsdGeom", "UsdLux", "UsdShade", "UsdValidation", "Vt"):
+        importlib.import_module(f"pxr.{name}")
+    from .. import api  # noqa: F401
 
 
 def _subcommands() -> dict:
     """The subcommand modules (parser plus ``run``), imported when first needed so
     that importing this module stays light (see :mod:`radiosity_usd.interrupts`)."""
-    from . import cli_batch, cli_chart, cli_check, cli_compare, cli_diagnose, cli_render
+    from . import batch, chart, check, compare, diagnose, render
 
-    return {"check": cli_check, "render": cli_render, "compare": cli_compare, "diagnose": cli_diagnose,
-            "chart": cli_chart, "batch": cli_batch}
+    return {"check": check, "render": render, "compare": compare, "diagnose": diagnose,
+            "chart": chart, "batch": batch}
 
 
 def _positive(text: str) -> float:
@@ -63,7 +74,7 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--max-subsource-edge", type=_positive, help="longest subsource edge in metres (default 4 x max edge)")
     b.add_argument("--indirect-max-edge", type=_positive,
                    help="receive bounced light on a mesh of this max edge in metres when it is at least 2 x max edge "
-                        "(default: scene diagonal / 32; radiosity_usd/twolevel.py)")
+                        "(default: scene diagonal / 32; radiosity_usd/solve/twolevel.py)")
     b.add_argument("--penumbra", choices=("exact", "sampled", "off"),
                    help="receivers in a light's penumbra: the exact visible part of each subsource (default), "
                         "sampled and cut to --penumbra-tolerance, or off (one ray per subsource)")
@@ -97,7 +108,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _cmd_bake(args) -> int:
-    from .api import bake
+    from ..api import bake
 
     overrides = {
         key: getattr(args, key)
@@ -109,7 +120,7 @@ def _cmd_bake(args) -> int:
     }
     from .progress import bake_progress, closing_after
 
-    # a bar on a terminal, per-shot lines with --verbose, nothing otherwise (radiosity_usd/progress.py)
+    # a bar on a terminal, per-shot lines with --verbose, nothing otherwise (radiosity_usd/cli/progress.py)
     progress = bake_progress(args.input, overrides, verbose=args.verbose, quiet=args.quiet or args.json)
     bake = closing_after(bake, progress)
 
@@ -153,7 +164,7 @@ def main(argv=None) -> int:
             logging.basicConfig(level=logging.WARNING if getattr(args, "verbose", False) else logging.ERROR,
                                 format="%(levelname)s: %(message)s")
             with interrupts.held():
-                interrupts.load_heavy_modules()
+                _load_heavy_modules()
             if args.command == "bake":
                 return _cmd_bake(args)
             return _subcommands()[args.command].run(args)
@@ -166,5 +177,3 @@ def main(argv=None) -> int:
         return 143 if terminated else 130
 
 
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
