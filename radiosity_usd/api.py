@@ -15,7 +15,7 @@ from .version import __version__
 from .budget import announce_estimate, check_memory
 from .errors import OutputError, SceneError, SchemaError
 from .scene import LUMINANCE, Scene
-from .settings import Settings, unused_settings
+from .settings import Settings, check_combination, unused_settings
 from .solve import Solution, solve
 
 
@@ -126,6 +126,7 @@ def resolve_bake_settings(input_path: str, overrides: dict | None = None) -> tup
     resolved = resolve_settings(stage_values, dict(overrides or {}))
     names = {f.name for f in fields(Settings)}
     settings = Settings(**{k: v for k, v in resolved.items() if k in names and v is not None})
+    check_combination(settings)  # before the stage is read: a refused setting costs nothing
     return settings, resolved, getattr(stage_values, "prim_path", None)
 
 

@@ -156,8 +156,10 @@ class Settings:
     """How a subsource/vertex pair's visibility is decided (thesis ch. 4):
     ``"rays"`` one BSP ray per pair; ``"hemicube+rays"`` the §4.1 item-buffer
     pre-test at each subsource, a ray only where it is ambiguous; ``"auto"``
-    per shot, whichever :func:`visibility_cost` predicts cheaper.  All three
-    classify the same pairs as visible on the test scenes (tests/test_hemicube.py)."""
+    per shot, whichever :func:`radiosity_usd.solve.hybrid.visibility_cost` predicts
+    cheaper.  The shots a patch repeats come from its recorded rows in every mode,
+    and with the default exact pre-test rule the three give the same radiosity
+    (tests/test_hemicube.py)."""
     hemicube_resolution: int = 128
     """Pixels along a hemicube face's edge (even, >= 8)."""
     hemicube_visible_radius: int = -1

@@ -134,9 +134,3 @@ def load_texture(
         st_transform=np.eye(3) if st_transform is None else np.asarray(st_transform, np.float64),
         primvar=primvar,
     )
-
-
-def average_color(path: str, working_space: str = DEFAULT_COLOR_SPACE, source_color_space: str = "auto") -> np.ndarray:
-    """Mean linear colour (3,) of an image in the working space (a textured light's colour)."""
-    tex = load_texture(path, label=path, source_color_space=source_color_space, working_space=working_space)
-    return tex.mean()

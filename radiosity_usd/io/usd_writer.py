@@ -1,98 +1,11 @@
 """Write a radiosity bake back to USD, and check what was written.
 
-The output is a new layer that composes *over* the input: its ``subLayerPaths``
-holds the input (relative to the output's directory when possible), so every
-opinion in the output is stronger than every opinion of the input's root layer
-stack.  The input file is only ever opened for reading.  With ``flatten=True``
-the overlay is composed in memory with the input and ``UsdStage.Flatten()`` is
-written instead: one standalone stage, no reference to the input.
-
-What is authored, per baked mesh (``MeshBake``)
------------------------------------------------
-* every instanceable ancestor of the mesh gets ``over ... (instanceable = false)``:
-  opinions authored under an instance are ignored by composition, so the
-  occurrence has to stop being an instance before it can be edited.  The writer
-  de-instances the roots the caller lists *and* every instanceable ancestor it
-  finds on the input stage (nested instancing included), outermost first;
-* ``over`` at the mesh with ``points``, ``faceVertexCounts``, ``faceVertexIndices``,
-  ``extent`` (from the new points, local space), ``uniform token subdivisionScheme
-  = "none"`` (the bake is the control cage itself: subdividing it again would
-  move the points away from the baked values), ``primvars:displayColor``
-  (``color3f[]``, ``vertex``) and the raw radiance ``primvars:radiosity:radiance``
-  (``color3f[]``, ``vertex``, W sr^-1 m^-2, linear).  ``orientation`` is left as
-  authored: ``MeshBake.face_vertex_indices`` is already in that orientation.
-  ``doubleSided`` is authored only when ``MeshBake.double_sided`` is given.
-
-Everything is authored as a *default* value.  A default in a stronger layer
-wins over time samples (and splines) in weaker layers, so time-sampled input
-values (``points.timeSamples``, topology that exists only as samples) are
-overridden at every time code too.
-
-Attributes whose element count depends on the old topology
-----------------------------------------------------------
-They would no longer match the new points and faces, so each one that has an
-authored value on the composed input prim gets an ``Sdf.ValueBlock`` default
-in the output layer (which blocks weaker defaults *and* time samples):
-
-* ``holeIndices``, ``cornerIndices``, ``cornerSharpnesses``, ``creaseIndices``,
-  ``creaseLengths``, ``creaseSharpnesses``, ``normals``, ``velocities``,
-  ``accelerations``;
-* every primvar with interpolation ``uniform``, ``varying``, ``vertex`` or
-  ``faceVarying`` (``primvars:normals``, ``primvars:st``, ``primvars:skel:*``,
-  ``displayOpacity`` ...), and its ``:indices``.  ``constant`` primvars are kept.
-
-  Except, when ``MeshBake.face_parent`` is known: float-valued primvars and
-  ``normals`` are carried onto the new topology instead (every new vertex lies
-  on its parent face): ``uniform`` values are copied from the parent face,
-  ``vertex``/``varying``/``faceVarying`` values are interpolated barycentrically
-  in the parent face's triangulation at every new face corner and written
-  ``faceVarying`` (normals renormalised), so UVs and shading normals survive the
-  bake.  Integer, token and ``skel:*`` primvars are still blocked.
-  ``primvars:displayColor`` and the radiance primvar are overwritten instead; their
-  old ``:indices`` are blocked (stale indices would otherwise re-index the new
-  values), and an authored ``elementSize`` is reset to 1.
-
-GeomSubsets under the mesh are made **inactive** (``active = false``) rather
-than having their ``indices`` blocked.  A subset with blocked indices is still
-a member of its family, and a ``partition`` family (e.g. ``materialBind``) that
-covers no faces fails ``usdGeomValidators:SubsetFamilies``; an inactive subset
-is simply not there, for validators, for material binding and for usdview,
-which then draws the whole mesh with the mesh's own binding.  When the caller
-knows which input face every new face came from (``MeshBake.face_parent``),
-face subsets are kept and their ``indices`` remapped to the new faces instead,
-so per-face material bindings survive; subsets of other element types are
-still deactivated.
-
-Stage metrics
--------------
-Stage-level metadata is read from the root layer only, so the output layer
-copies the input root layer's ``metersPerUnit``, ``upAxis``, ``defaultPrim``,
-``start/endTimeCode``, ``timeCodesPerSecond``/``framesPerSecond`` (a different
-rate would rescale the input's time samples), ``kilogramsPerUnit``, colour
-configuration, ``expressionVariables`` (variable expressions in the input are
-evaluated against the root layer's variables) and friends, where authored.
-``metersPerUnit`` and ``upAxis`` are always written, as composed (fallbacks
-included), so the output declares them.
-
-Writing is atomic: the layer is exported to a temporary file with the same
-extension in the output's directory, then ``os.replace``-d over the output; on
-any failure the temporary file is removed and no (partial) output is left.
-
-Validation
-----------
-``validate_output`` opens the output as a stage and runs every validator of
-``pxr.UsdValidation``'s registry that loads (``validator_names()``; with
-usd-core 26.11 all 30 registered validators load: usdValidation, usdGeom,
-usdShade, usdLux, usdSkel, usdMedia, usdPhysics and usdUtils validators), keeps
-their *errors* (not warnings), and adds its own mesh checks over every mesh,
-instance proxies included: ``UsdGeom.Mesh.ValidateTopology``, ``holeIndices``
-in range, face-subset indices in range, and the element count of every
-non-constant primvar (vertex/varying = points, uniform = faces, faceVarying =
-face-vertices, times ``elementSize``; indexed primvars: indices count and range),
-at the default time and at every authored time sample.  ``baseline=`` names the
-input so problems the input already has (missing textures, a missing
-``defaultPrim``, MaterialX references that usd-core cannot compose) are not
-blamed on the output.
+The output is a new layer over the input (the input as its sublayer; ``flatten``:
+one standalone stage instead): every baked mesh is overridden with its refined
+topology, ``primvars:displayColor`` and the raw radiance, the attributes that the
+new topology would contradict are blocked or carried over, and the layer is
+written atomically.  ``validate_output`` runs OpenUSD's validators and the
+writer's own mesh checks.  The rules, and why each is so: ``docs/output.md``.
 """
 
 from __future__ import annotations
