@@ -40,7 +40,7 @@ from .loop import Shots, Solution, check_radiosity, progressive
 from .receivers import uniform_mesh
 
 
-#: memory for the hemicubes of one batch (bytes)
+#: memory for the hemicubes of one batch (bytes; the hemicube method's batches too)
 HEMICUBE_BATCH_BYTES = 64 << 20
 
 #: memory the recorded rows of repeated shots may take (bytes, 13 per entry):

@@ -35,11 +35,9 @@ from ..kernels.methods import (
 from ..kernels.shoot import gather_to_elements, node_unshot, select_subsources
 from ..meshing import LUMINANCE, ReceiverMesh
 from ..scene import FACE_KIND_LIGHT, FACE_KIND_OCCLUDER, Scene
+from .hybrid import HEMICUBE_BATCH_BYTES
 from .loop import Shots, Solution, check_radiosity, progressive
 from .receivers import uniform_mesh
-
-#: memory for the item buffers of one batch of hemicubes (bytes)
-HEMICUBE_BATCH_BYTES = 64 << 20
 
 #: at most this many elements shoot at once (one batch of hemicubes); a batch
 #: takes the elements with the most unshot power, down to BATCH_POWER_SHARE of
