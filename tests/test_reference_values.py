@@ -1,0 +1,62 @@
+"""The default bake against stored values of an independent renderer (Radiance), on scenes
+shaped like users' files (``benchmarks/reference_scenes.py``, ``samples/furniture_room.usda``).
+
+The values were computed by ``python benchmarks/accuracy.py --store`` and are kept in
+``tests/data/references/``, so this needs no renderer.  The bounds are the errors measured
+when they were stored (``docs/accuracy.md``) with a margin for the reference's own noise:
+they say where the solver is today, and fail when it gets worse.  The accuracy issue's
+targets (mean <= 1 %, p95 <= 3 %) are not met yet.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "benchmarks"))
+
+from radiosity_usd.io.usd_reader import read_stage  # noqa: E402
+from radiosity_usd.scene import LUMINANCE  # noqa: E402
+from radiosity_usd.settings import Settings  # noqa: E402
+from radiosity_usd.solve import solve  # noqa: E402
+
+STORE = ROOT / "tests" / "data" / "references"
+
+#: (mean, p95) relative error of the default bake when the values were stored (box 7.5 %,
+#: 37 %; Cornell 4.9 %, 26 %; furniture room 9.0 %, 30 %), plus 15 % and a little for noise
+BOUNDS = {"box_on_floor": (0.09, 0.43), "cornell_premeshed": (0.062, 0.31), "furniture_room": (0.11, 0.35)}
+
+pytestmark = pytest.mark.slow
+
+
+def _scene(name, tmp_path):
+    if name == "furniture_room":
+        return read_stage(ROOT / "samples" / "furniture_room.usda")
+    import reference_scenes
+
+    return read_stage(reference_scenes.SCENES[name](tmp_path / f"{name}.usda"))
+
+
+@pytest.mark.parametrize("name", sorted(BOUNDS))
+def test_the_default_bake_is_no_worse_than_when_the_reference_was_stored(name, tmp_path):
+    ref = np.load(STORE / f"{name}.npz")
+    sol = solve(_scene(name, tmp_path), Settings())
+    index = {tuple(p): i for i, p in enumerate(sol.mesh.vertex_sample)}
+    v = np.array([index[tuple(p)] for p in ref["points"]])  # the same points: meshing is deterministic
+    assert np.array_equal(sol.mesh.vertex_face[v], ref["faces"])
+    lb, lr = sol.radiosity[v] @ LUMINANCE, ref["radiosity"] @ LUMINANCE
+    lit = lr >= 0.05 * lr.mean()
+    rel = np.abs(lb - lr)[lit] / lr[lit]
+    spread = (ref["standard_error"] @ LUMINANCE)[lit] / lr[lit]
+    assert spread.mean() < 0.02  # the stored reference is precise enough to tell
+    mean, p95 = BOUNDS[name]
+    assert rel.mean() <= mean, rel.mean()
+    assert np.percentile(rel, 95) <= p95, np.percentile(rel, 95)
+
+
+def test_every_stored_reference_has_a_bound():
+    assert sorted(p.stem for p in STORE.glob("*.npz")) == sorted(BOUNDS)
