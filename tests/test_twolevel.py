@@ -230,8 +230,9 @@ def test_large_subsources_of_a_half_covered_floor(origin):
 
 def test_exact_penumbrae_make_the_lights_cut_nearly_irrelevant():
     """Why a two-level bake's lights' shots may take the coarse subsources: with exact
-    penumbrae the blocker room's direct light barely moves from 1,024 subsources to 16;
-    with 2 it does (vertices in the penumbra are missed)."""
+    penumbrae the blocker room's direct light barely moves from 1,024 subsources to 16,
+    nor to 2: the rays to the light's corners find the penumbra vertices whose
+    subsource centres agree (with 2 subsources and centre rays alone, L1 4.4e-3)."""
     from radiosity_usd.solve.twolevel import LIGHT_SUBSOURCES, coarse_subsource_edge, direct_shots
 
     scene = blocker_room()
@@ -253,8 +254,8 @@ def test_exact_penumbrae_make_the_lights_cut_nearly_irrelevant():
     def l1(x):
         return np.sum(va * np.abs(x - fine)) / np.sum(va * fine)
 
-    # measured: 2 subsources 4.4e-3, 16 subsources 3.3e-6
-    assert l1(two) > 1e-3
+    # measured: 2 subsources 2e-16, 16 subsources 3.3e-6
+    assert l1(two) < 2e-5
     assert l1(cut) < 2e-5
     # without the exact clip the cut matters, and direct_shots keeps the fine one
     off = Settings(max_edge=0.05, penumbra="off").resolved(scene)

@@ -1229,3 +1229,33 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
         rays[v] += nr
         clips[v] += nc
         fallbacks[v] += nf
+
+
+@pjit
+def flag_corner_shadows(vpos, vnrm, vrecv, corners, eps_len, b_plane, b_link, b_tris, b_data, mixed):
+    """Mark with 1 the receiving vertices not yet marked (``mixed[v] == 0``) that see some
+    of the light's ``corners`` (k, 3) and not others, one ray each.  A vertex whose
+    subsource centres all agree can still be in a partial shadow: a strip along the
+    light's edge seen past a blocker's edge, or a corner hidden behind one.  Corners
+    behind the vertex's own plane are not tested."""
+    V = vpos.shape[0]
+    for it in prange(spread_count(V)):
+        v = spread(it, V)
+        if v < 0 or not vrecv[v] or mixed[v] != 0:
+            continue
+        seen_visible = False
+        seen_blocked = False
+        for k in range(corners.shape[0]):
+            dx = corners[k, 0] - vpos[v, 0]
+            dy = corners[k, 1] - vpos[v, 1]
+            dz = corners[k, 2] - vpos[v, 2]
+            if vnrm[v, 0] * dx + vnrm[v, 1] * dy + vnrm[v, 2] * dz <= eps_len:
+                continue
+            if _segment_visible(corners[k, 0], corners[k, 1], corners[k, 2], vpos[v, 0], vpos[v, 1], vpos[v, 2],
+                                eps_len, b_plane, b_link, b_tris, b_data):
+                seen_visible = True
+            else:
+                seen_blocked = True
+            if seen_visible and seen_blocked:
+                mixed[v] = 1
+                break

@@ -30,7 +30,7 @@ from ..accel import BSPTree, ConvexParts, build_occluders, occluder_faces
 from ..errors import SolverError
 from ..kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
 from ..kernels.shoot import (MAX_VIS, PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae,
-                             count_front, flag_neighbours, gather_blocks, gather_to_elements, node_ray_origins, node_unshot,
+                             count_front, flag_corner_shadows, flag_neighbours, gather_blocks, gather_to_elements, node_ray_origins, node_unshot,
                              record_blocks, record_rows, refine_penumbrae, row_lengths, select_subsources, shoot,
                              shoot_hemicubes, shoot_rows, vis_weights)
 from ..memory import shot_rows_budget
@@ -64,6 +64,13 @@ CLIP_WHOLE_LIGHTS = True
 #: exact penumbrae skip the triangles of convex parts hidden behind the part's
 #: faces towards the vertex (:func:`radiosity_usd.kernels.shadow_clip.cull_hidden`)
 CULL_HIDDEN = True
+
+#: a light's shot with exact penumbrae also tests, one ray each, the corners of the
+#: light's own triangles (at most this many), moved this share of the way to their
+#: triangle's centroid: a vertex that sees some and not others is in a partial shadow
+#: even where the subsources' centres agree (:func:`flag_corner_shadows`)
+LIGHT_CORNERS_MAX = 64
+LIGHT_CORNER_INSET = 1e-6
 
 #: the pre-test never calls a vertex invisible while its own polygon is in a
 #: pixel within this radius of its own (thesis §4.1: the 8 neighbours)
@@ -395,6 +402,7 @@ class HybridShots(Shots):
         self.patch_shots = np.zeros(len(patch_start), np.int64)
         self.vis_w = np.zeros((mesh.node_area.shape[0], MAX_VIS)) if self.cache is not None else None
         self._patch_power = None
+        self._corners: dict[int, np.ndarray] = {}
 
     # ------------------------------------------------------------------ Shots
     def residual(self) -> float:
@@ -556,6 +564,12 @@ class HybridShots(Shots):
         ray per subsource): the vertices whose subsources disagree, and two rings around them,
         get the exact (clipped) or sampled visible part of every subsource."""
         mesh, settings = self.mesh, self.settings
+        # exact penumbrae also take the vertices whose partial shadow only the light's corners
+        # show (the sampled treatment's error there is its own, tests/test_methods.py)
+        corners = self._light_corners(p) if settings.penumbra == "exact" else np.zeros((0, 3))
+        if corners.shape[0]:
+            flag_corner_shadows(mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, corners,
+                                settings.ray_epsilon, *self.packed, self.mixed)
         flag_neighbours(mesh.element_vertices, self.mixed, PENUMBRA_RINGS)
         args = (mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
                 mesh.node_points, mesh.node_normal, self.node_org, mesh.node_area,
@@ -581,6 +595,24 @@ class HybridShots(Shots):
                 self.mixed, self.d_rad, self.rays,
             )
         self.n_penumbra += int(np.count_nonzero(self.mixed))
+
+    def _light_corners(self, p: int) -> np.ndarray:
+        """(k, 3) the distinct corners of light patch ``p``'s own triangles, nudged a hair
+        inside the light (a ray must not start on an edge it shares with a neighbour), or
+        none when the light has more than ``LIGHT_CORNERS_MAX`` of them."""
+        got = self._corners.get(p)
+        if got is None:
+            mesh = self.mesh
+            roots = np.asarray(mesh.patch_roots[p], np.int64)
+            tri = mesh.node_points[roots]  # (r, 3, 3)
+            pts, first = np.unique(tri.reshape(-1, 3), axis=0, return_index=True)
+            if pts.shape[0] > LIGHT_CORNERS_MAX:
+                got = np.zeros((0, 3))
+            else:
+                cen = np.repeat(mesh.node_centroid[roots], 3, axis=0)[first]
+                got = np.ascontiguousarray(pts + LIGHT_CORNER_INSET * (cen - pts))
+            self._corners[p] = got
+        return got
 
     # ------------------------------------------------------------------ results
     def finish(self, loop: dict) -> tuple[np.ndarray, dict]:
