@@ -125,7 +125,8 @@ class Settings:
     penumbra: str = "exact"
     """What a vertex in the penumbra of a light's shot gets (``PENUMBRA_METHODS``).
     A vertex is in a penumbra when some of the shot's subsources are visible
-    from it and some blocked (one ray each); it and two rings of its mesh
+    from it and some blocked (one ray each) or, with ``"exact"``, when some of the
+    light's own corners are and some are not; it and two rings of its mesh
     neighbours are then redone: ``"exact"`` (default) each subsource's visible part found by
     clipping the occluders between it and the vertex
     (radiosity_usd/kernels/shadow_clip.py), Baum's formula on it; ``"sampled"``
