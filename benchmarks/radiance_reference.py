@@ -20,8 +20,6 @@ from __future__ import annotations
 import math
 import os
 import tempfile
-from dataclasses import dataclass
-
 import numpy as np
 
 #: rtrace options: a path tracer with next-event estimation.  One ambient ray per bounce
@@ -38,21 +36,12 @@ RTRACE_PARAMS = ("-ab", "24", "-ad", "1", "-as", "0", "-aa", "0", "-lw", "1e-6",
 REPEATS = 1024
 
 
-@dataclass
-class RadianceScene:
-    """A Radiance description of a scene: the ``.rad`` text and what it holds."""
-
-    text: str
-    n_polygons: int
-    n_lights: int
-
-
 def _polygon(name: str, material: str, corners: np.ndarray) -> str:
     coords = " ".join(f"{c:.9g}" for c in corners.reshape(-1))
     return f"{material} polygon {name}\n0\n0\n{corners.size}\n{coords}\n"
 
 
-def radiance_scene(scene) -> RadianceScene:
+def radiance_scene(scene) -> str:
     """The ``.rad`` text of ``scene`` (a :class:`radiosity_usd.scene.Scene`)."""
     from radiosity_usd.scene import FACE_KIND_OCCLUDER
 
@@ -70,7 +59,6 @@ def radiance_scene(scene) -> RadianceScene:
             materials[key] = name
         return materials[key]
 
-    n_light = n_poly = 0
     # emitters as their whole face polygons: Radiance samples a triangular source less
     # accurately than the polygon it came from (a square light cut in two lost half its
     # light in a penumbra)
@@ -78,18 +66,15 @@ def radiance_scene(scene) -> RadianceScene:
         corners = scene.points[scene.face_vertices[scene.face_offsets[f]:scene.face_offsets[f + 1]]]
         m = material("light", scene.face_emission[f])
         out.append(_polygon(f"f{f}", m, corners))
-        n_light += 1
         if scene.face_double_sided[f]:
             out.append(_polygon(f"f{f}b", m, corners[::-1]))
-            n_light += 1
     for t, tri in enumerate(scene.triangles):
         f = int(scene.triangle_face[t])
         if np.any(scene.face_emission[f] > 0):
             continue  # an emitting surface's own reflection is left out (reference emitters do not reflect)
         rho = np.zeros(3) if int(scene.face_kind[f]) == FACE_KIND_OCCLUDER else scene.face_reflectance[f]
         out.append(_polygon(f"t{t}", material("plastic", rho), scene.points[tri]))
-        n_poly += 1
-    return RadianceScene(text="".join(out), n_polygons=n_poly, n_lights=n_light)
+    return "".join(out)
 
 
 def irradiance(scene, points: np.ndarray, normals: np.ndarray, *, offset: float = 1e-6,
@@ -101,11 +86,10 @@ def irradiance(scene, points: np.ndarray, normals: np.ndarray, *, offset: float 
     pts = np.asarray(points, np.float64)
     nrm = np.asarray(normals, np.float64)
     nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
-    rad = radiance_scene(scene)
     with tempfile.TemporaryDirectory(prefix="radiosity_usd-radiance-") as d:
         rad_path = os.path.join(d, "scene.rad")
         with open(rad_path, "w") as f:
-            f.write(rad.text)
+            f.write(radiance_scene(scene))
         octree = os.path.join(d, "scene.oct")
         with open(octree, "wb") as f:
             f.write(pr.oconv(rad_path, warning=False))

@@ -13,19 +13,14 @@ import numpy as np
 import pytest
 
 from radiosity_usd.scene import scene_from_polygons
+from radiosity_usd.scenes.shadow_scenes import _quad_grid
 from radiosity_usd.scenes.samples import emitter_with_blocker_irradiance
 from radiosity_usd.settings import Settings
 from radiosity_usd.solve import solve
 
 
 def _grid(half, z, n, up):
-    xs = np.linspace(-half, half, n + 1)
-    quads = []
-    for j in range(n):
-        for i in range(n):
-            q = [(xs[i], xs[j], z), (xs[i + 1], xs[j], z), (xs[i + 1], xs[j + 1], z), (xs[i], xs[j + 1], z)]
-            quads.append(q if up else q[::-1])
-    return quads
+    return _quad_grid(-half, half, -half, half, n, n, z, up=up)
 
 
 def gridded_blocker_scene(n_emitter=4, n_blocker=4, n_receiver=12, rho=0.5):

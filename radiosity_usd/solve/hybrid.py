@@ -408,14 +408,12 @@ class HybridShots(Shots):
     def residual(self) -> float:
         if self.idle:
             return 0.0
-        if self._patch_power is None:
-            self._patch_power = (np.add.reduceat(self.elem_power, self.patch_start) if self.patch_start.size
-                                 else np.zeros(0))
+        self._patch_power = (np.add.reduceat(self.elem_power, self.patch_start) if self.patch_start.size
+                             else np.zeros(0))
         return float(self._patch_power.sum()) / self.emitted
 
     def next(self, remaining: int):
         if self.todo is None:
-            self.residual()
             return int(np.argmax(self._patch_power))
         mesh = self.mesh
         while self.todo:
@@ -439,7 +437,7 @@ class HybridShots(Shots):
                              self.elem_cen, lum, mesh.node_centroid, node_org)
         max_power = self.max_power
         if self.min_subsources > 1:
-            max_power = min(max_power, float(self._patch_power_of(p)) / self.min_subsources)
+            max_power = min(max_power, float(self._patch_power[p]) / self.min_subsources)
         k = select_subsources(
             mesh.patch_roots[p], mesh.node_area, mesh.node_edge, node_u,
             mesh.node_child_start, mesh.node_child_count, mesh.node_children,
@@ -470,27 +468,25 @@ class HybridShots(Shots):
             s_hc = scale[1] if expected[1] > 0 else scale[0]
             use_hc = c_hc * s_hc * VisibilityCost.margin < c_rays * s_rays
         t0 = time.perf_counter()
-        if rows is not None:
-            vrho = mesh.vertex_reflectance if self.ones is None else self.ones
-            vis_weights(ns, ne, mesh.node_area, node_u, mesh.node_child_start, mesh.node_child_count,
-                        mesh.node_children, lum, self.vis_w)
-            shoot_rows(rows[0], rows[1], rows[2], rows[4], self.vis_w, node_u, vrho, mesh.vertex_receiver,
-                       d_rad, rays, mixed)
-            if self.ones is not None:
-                self.gathered += d_rad
-                d_rad *= mesh.vertex_reflectance
-        elif use_hc:
-            self._shoot_hemicubes(k)
+        if use_hc:
+            self._shoot_hemicubes(k)  # applies the reflectance and gathers itself
         else:
+            # gathering (two-level coarse shots) receives before the reflectance, then applies it
             vrho = mesh.vertex_reflectance if self.ones is None else self.ones
-            shoot(
-                vpos, mesh.vertex_normal, vrho, mesh.vertex_receiver,
-                mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
-                mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
-                subs, k, self.near2, settings.ray_epsilon,
-                *self.packed,
-                d_rad, rays, mixed,
-            )
+            if rows is not None:
+                vis_weights(ns, ne, mesh.node_area, node_u, mesh.node_child_start, mesh.node_child_count,
+                            mesh.node_children, lum, self.vis_w)
+                shoot_rows(rows[0], rows[1], rows[2], rows[4], self.vis_w, node_u, vrho, mesh.vertex_receiver,
+                           d_rad, rays, mixed)
+            else:
+                shoot(
+                    vpos, mesh.vertex_normal, vrho, mesh.vertex_receiver,
+                    mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
+                    mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
+                    subs, k, self.near2, settings.ray_epsilon,
+                    *self.packed,
+                    d_rad, rays, mixed,
+                )
             if self.ones is not None:
                 self.gathered += d_rad
                 d_rad *= mesh.vertex_reflectance
@@ -513,14 +509,9 @@ class HybridShots(Shots):
         gather_to_elements(mesh.element_vertices, d_rad, unshot if pending is None else pending)
         self.received += d_rad
         self.elem_power = mesh.element_area * ((unshot if pending is None else unshot + pending) @ lum)
-        self._patch_power = None
         self.total_rays += int(rays.sum())
         self.total_subs += k
         return 1
-
-    def _patch_power_of(self, p: int) -> float:
-        self.residual()
-        return float(self._patch_power[p])
 
     def _shoot_hemicubes(self, k: int) -> None:
         """The §4.1 item-buffer pre-test at every subsource, a ray only where it is ambiguous."""

@@ -36,7 +36,8 @@ class Solution:
 class Shots:
     """A shooting strategy: the state :func:`progressive` advances.
 
-    ``residual()`` is the unshot power as a share of the emitted power;
+    ``residual()`` is the unshot power as a share of the emitted power (asked once after
+    every shot, and once before the first; ``next`` may use what it computed);
     ``next(remaining)`` names what shoots next (at most ``remaining`` shots), or
     None when nothing is left to shoot (a fixed schedule has ended);
     ``shoot(what)`` shoots it and returns how many shots it counts;
@@ -68,8 +69,8 @@ def progressive(shots: Shots, tolerance: float, max_shots: int, *, progress=None
     """
     n = 0
     converged = True
+    residual = shots.residual()
     while True:
-        residual = shots.residual()
         if residual < tolerance:
             break
         if n >= max_shots:
@@ -79,12 +80,11 @@ def progressive(shots: Shots, tolerance: float, max_shots: int, *, progress=None
         if what is None:
             break
         n += shots.shoot(what)
-        if progress is not None or observer is not None:
-            r = shots.residual()
-            if progress is not None:
-                progress(first_shot + n, r)
-            if observer is not None:
-                observer(first_shot + n, r, shots.mesh, shots.radiosity())
+        residual = shots.residual()
+        if progress is not None:
+            progress(first_shot + n, residual)
+        if observer is not None:
+            observer(first_shot + n, residual, shots.mesh, shots.radiosity())
     return dict(shots=n, residual=residual, converged=converged)
 
 
