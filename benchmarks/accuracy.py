@@ -101,6 +101,34 @@ def errors(b, b_ref, floor):
     return lit, rel
 
 
+def stored_vertices(mesh, points, faces) -> np.ndarray:
+    """The output vertex of each stored point: on the same face, the nearest sample point.
+    A mesh of other settings samples an edge vertex at a different hair inside its face
+    (``sample_positions``), so the match is by distance (at most 1e-4 of the scene)."""
+    scale = float(np.ptp(mesh.vertex_sample, axis=0).max()) or 1.0
+    out = np.empty(len(points), np.int64)
+    for i, (q, f) in enumerate(zip(points, faces)):
+        on = np.nonzero((mesh.vertex_face == f) & mesh.vertex_receiver)[0]
+        d = np.linalg.norm(mesh.vertex_sample[on] - q, axis=1)
+        j = int(np.argmin(d))
+        if d[j] > 1e-4 * scale:
+            raise SystemExit(f"stored point {i} has no output vertex of face {int(f)} within 1e-4 of the scene")
+        out[i] = on[j]
+    return out
+
+
+def bake_settings(pairs) -> Settings:
+    """``Settings`` from ``KEY=VALUE`` strings (numbers parsed as such)."""
+    kw = {}
+    for pair in pairs:
+        key, _, value = pair.partition("=")
+        try:
+            kw[key.replace("-", "_")] = float(value) if any(c in value for c in ".e") else int(value)
+        except ValueError:
+            kw[key.replace("-", "_")] = value
+    return Settings(**kw)
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenes", default="box_on_floor,cornell_premeshed,furniture_room")
@@ -110,22 +138,24 @@ def main(argv=None) -> int:
     p.add_argument("--store", action="store_true")
     p.add_argument("--stored", action="store_true", help="compare with tests/data/references/ (no renderer)")
     p.add_argument("--json", default=None)
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="a bake setting (Settings field), repeatable; default settings otherwise")
     args = p.parse_args(argv)
+    settings = bake_settings(args.set)
     if not args.stored:
         import radiance_reference as rr
-    out = {"floor": args.floor, "scenes": {}}
+    out = {"floor": args.floor, "settings": dict(pair.partition("=")[::2] for pair in args.set), "scenes": {}}
     with tempfile.TemporaryDirectory() as d:
         for name in args.scenes.split(","):
             path = scene_file(name, pathlib.Path(d))
             scene = read_stage(path)
             t0 = time.perf_counter()
-            sol = solve(scene, Settings())
+            sol = solve(scene, settings)
             t_bake = time.perf_counter() - t0
             m = sol.mesh
             if args.stored:
                 ref = np.load(STORE / f"{name}.npz")
-                index = {tuple(q): i for i, q in enumerate(m.vertex_sample)}
-                v = np.array([index[tuple(q)] for q in ref["points"]])
+                v = stored_vertices(m, ref["points"], ref["faces"])
                 n_input = int(input_vertices(scene, m).size)
                 b_ref, se, t_ref = ref["radiosity"], ref["standard_error"], 0.0
                 repeats, out["rtrace"] = int(ref["repeats"]), [str(x) for x in ref["rtrace"]]

@@ -204,7 +204,7 @@ def calibrate(name, scene, settings, repeat):
     def rays_shot(arrs):
         shoot(vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver, mesh.node_points,
               mesh.node_normal, mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count,
-              mesh.node_children, node_u, subs, k, settings.near_distance**2, st.ray_epsilon, *arrs, d_rad, rays,
+              mesh.node_children, node_u, subs, k, np.full(mesh.node_area.shape[0], settings.near_distance**2), st.ray_epsilon, *arrs, d_rad, rays,
               mixed)
         return int(rays.sum())
 
@@ -236,7 +236,7 @@ def calibrate(name, scene, settings, repeat):
             counts[:] = 0
             shoot_hemicubes(vpos, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points, mesh.node_normal,
                             mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count,
-                            mesh.node_children, node_u, subs, 0, k, settings.near_distance**2, st.ray_epsilon, *arrs,
+                            mesh.node_children, node_u, subs, 0, k, np.full(mesh.node_area.shape[0], settings.near_distance**2), st.ray_epsilon, *arrs,
                             ids, tri, cz, cf, frames, R, vs, ve, vf, -1, HEMICUBE_INVISIBLE_RADIUS, acc, rays, counts,
                             decided)
             return counts.sum(axis=0)

@@ -121,7 +121,9 @@ class Settings:
     (the default max_edge), so a default bake is one-level."""
     near_distance: float = 1.0
     """Normalised distance (distance / sqrt(area)) below which a subsource is split
-    further for that receiver (thesis §3.4 ii uses 0.3 for the hemicube)."""
+    further for that receiver (thesis §3.4 ii uses 0.3 for the hemicube).  The least
+    one: a node whose radiosity varies is split farther out, up to NEAR_FIELD_MAX
+    (kernels/shoot.node_near_field, NEAR_FIELD_ERROR)."""
     penumbra: str = "exact"
     """What a vertex in the penumbra of a light's shot gets (``PENUMBRA_METHODS``).
     A vertex is in a penumbra when some of the shot's subsources are visible

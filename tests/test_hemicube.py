@@ -130,7 +130,7 @@ def _pairs(scene, max_edge, R, nodes=None, vis_radius=-1, seed=0, n_nodes=12):
         ids, tri, _, cz, cf = hemicube_item_buffer(c, nn, R, 0.5 * st.ray_epsilon, bsp, of)
         pretest_and_rays(mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points,
                          mesh.node_normal, mesh.node_centroid, mesh.node_area, np.zeros_like(mesh.node_child_count),
-                         n, 1.0, st.ray_epsilon, *bsp.packed(), ids, tri, cz, cf, hemicube_frame(*nn)[None], R,
+                         n, np.ones(mesh.node_area.shape[0]), st.ray_epsilon, *bsp.packed(), ids, tri, cz, cf, hemicube_frame(*nn)[None], R,
                          vs, ve, vf, vis_radius, HEMICUBE_INVISIBLE_RADIUS, pre, ray)
         m = pre > -2
         out_pre.append(pre[m].copy())

@@ -3,7 +3,7 @@ shaped like users' files (``benchmarks/reference_scenes.py``, ``samples/furnitur
 
 The values were computed by ``python benchmarks/accuracy.py --store`` and are kept in
 ``tests/data/references/``, so this needs no renderer.  The bounds are the errors measured
-when they were stored (``docs/accuracy.md``) with a margin for the reference's own noise:
+today (``docs/accuracy.md``) with a margin for the reference's own noise:
 they say where the solver is today, and fail when it gets worse.  The accuracy issue's
 targets (mean <= 1 %, p95 <= 3 %) are not met yet.
 """
@@ -26,9 +26,11 @@ from radiosity_usd.solve import solve  # noqa: E402
 
 STORE = ROOT / "tests" / "data" / "references"
 
-#: (mean, p95) relative error of the default bake when the values were stored (box 7.5 %,
-#: 37 %; Cornell 4.9 %, 26 %; furniture room 9.0 %, 30 %), plus 15 % and a little for noise
-BOUNDS = {"box_on_floor": (0.09, 0.43), "cornell_premeshed": (0.062, 0.31), "furniture_room": (0.11, 0.35)}
+#: (mean, p95) relative error of the default bake (docs/accuracy.md; box 3.9 %, 14.2 %;
+#: Cornell 3.2 %, 15.5 %; furniture room 7.5 %, 29 %; when the values were stored, before
+#: the near field followed the radiosity's variation: 7.5 %, 37 %; 4.9 %, 26 %; 9.0 %, 30 %),
+#: plus 15 % and a little for noise
+BOUNDS = {"box_on_floor": (0.045, 0.165), "cornell_premeshed": (0.037, 0.18), "furniture_room": (0.086, 0.335)}
 
 pytestmark = pytest.mark.slow
 

@@ -53,7 +53,7 @@ def _record_floor(scene, max_edge, sub_edge):
     k = select_subsources(mesh.patch_roots[p], mesh.node_area, mesh.node_edge, ones, mesh.node_child_start,
                           mesh.node_child_count, mesh.node_children, LUMINANCE, np.inf, sub_edge, subs)
     V = mesh.n_vertices
-    near2 = settings.near_distance ** 2
+    near2 = np.full(mesh.node_area.shape[0], settings.near_distance ** 2)  # every node's near field
     lens = np.zeros(V, np.int64)
     args = (mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points, mesh.node_normal,
             mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count, mesh.node_children,
@@ -201,7 +201,7 @@ def test_one_walk_recordings_are_the_rows_of_two_walks(monkeypatch):
     scene = blocker_room()
     mesh, settings = _mesh(scene, 0.25)
     packed = build_occluders(scene).packed()
-    near2 = settings.near_distance ** 2
+    near2 = np.full(mesh.node_area.shape[0], settings.near_distance ** 2)  # every node's near field
     V = mesh.n_vertices
     ones = np.ones((mesh.node_area.shape[0], 3))
     geo = np.empty(mesh.node_area.shape[0], np.int32)

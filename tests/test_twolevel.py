@@ -200,7 +200,9 @@ def test_large_subsources_of_a_half_covered_floor(origin):
     triangle, against subsources as small as the elements (the light's shot
     before it is the same).  One floor triangle has its centroid under the
     block: from the area centroid its ray is blocked and its lit part's light is
-    lost; from the power centroid it is kept."""
+    lost; from the power centroid it is kept.  The near fields of the varying floor
+    (kernels/shoot.node_near_field) now split that triangle for the wall's nearby
+    vertices, so the area centroid loses little too."""
     scene = half_covered_floor()
     mesh = build_receiver_mesh(scene, 0.1)
     bsp = build_occluders(scene)
@@ -221,11 +223,10 @@ def test_large_subsources_of_a_half_covered_floor(origin):
         got[sub] = float(np.sum(b[wall] @ LUMINANCE))
     assert got[1e-9] > 0
     rel = got[10.0] / got[1e-9] - 1.0
-    # measured: -1.1 % from the power centroid, -21.5 % from the area centroid
-    if origin == "power":
-        assert abs(rel) < 0.03
-    else:
-        assert rel < -0.15
+    # measured: -1.1 % from the power centroid; from the area centroid -21.5 % before the
+    # near field followed the radiosity's variation (kernels/shoot.node_near_field), -0.8 %
+    # since: the half-lit node varies, so the wall's vertices near it split it
+    assert abs(rel) < 0.03
 
 
 def test_exact_penumbrae_make_the_lights_cut_nearly_irrelevant():

@@ -69,6 +69,46 @@ def node_unshot(node_start, node_stop, leaf_start, leaf_stop, elem_area, elem_un
             out[n, 2] = 0.0
 
 
+#: the relative error a subsource received whole may bring from its radiosity's variation
+#: (:func:`node_near_field`)
+NEAR_FIELD_ERROR = 0.01
+
+#: the largest normalised distance :func:`node_near_field` asks for (its cost grows with
+#: its square)
+NEAR_FIELD_MAX = 8.0
+
+
+@njit
+def node_near_field(node_start, node_stop, leaf_start, leaf_stop, elem_unshot, node_unshot_, lum, near2, error,
+                    max_near, out):
+    """``out[n]``: the squared normalised distance within which a vertex splits node n
+    (of [node_start, node_stop)) into its children (:func:`receiver_test`): ``near2``
+    (the setting, thesis §3.4), or farther where the node's radiosity varies.
+
+    A node received whole counts as uniform at its mean, but a shooter's radiosity
+    is not: a wall lit by a ceiling light is dark at the ceiling line and bright
+    below.  A vertex at normalised distance r (distance / sqrt(area)) receives about
+    1 / (pi r^2) of the node's radiosity, and the mean misstates the part it sees
+    by about s / r of it, where s = (max - min) / mean over the node's elements
+    (luminance): an error of s / (pi r^3) of the node's radiosity.  So the node is
+    split within r = (s / (pi error))^(1/3), at most ``max_near``.  Leaves keep
+    ``near2``: they have no children."""
+    for n in range(node_start, node_stop):
+        r2 = near2
+        m = lum[0] * node_unshot_[n, 0] + lum[1] * node_unshot_[n, 1] + lum[2] * node_unshot_[n, 2]
+        if m > 0.0 and leaf_stop[n] - leaf_start[n] > 1:
+            lo = np.inf
+            hi = -np.inf
+            for e in range(leaf_start[n], leaf_stop[n]):
+                y = lum[0] * elem_unshot[e, 0] + lum[1] * elem_unshot[e, 1] + lum[2] * elem_unshot[e, 2]
+                lo = min(lo, y)
+                hi = max(hi, y)
+            r = ((hi - lo) / m / (math.pi * error)) ** (1.0 / 3.0)
+            r = min(r, max_near)
+            r2 = max(r2, r * r)
+        out[n] = r2
+
+
 @njit
 def node_ray_origins(node_start, node_stop, leaf_start, leaf_stop, elem_area, elem_unshot, elem_centroid, lum,
                      node_cen, out):
@@ -143,7 +183,8 @@ def receiver_test(n, px, py, pz, nx, ny, nz, node_pts, node_nrm, node_cen, node_
     """What vertex p (unit normal n) does with subsource node ``n``: -1 nothing (p is
     behind its emitting side, or it lies wholly below p's tangent plane); 1 split
     it into its children for p (p is nearer than the normalised distance
-    sqrt(near2), thesis §3.4); 0 receive from it whole."""
+    sqrt(near2[n]), thesis §3.4, per node: :func:`node_near_field`); 0 receive
+    from it whole."""
     dx, dy, dz = px - node_cen[n, 0], py - node_cen[n, 1], pz - node_cen[n, 2]
     # the vertex must be in front of the subsource's emitting side
     if node_nrm[n, 0] * dx + node_nrm[n, 1] * dy + node_nrm[n, 2] * dz <= eps_len:
@@ -157,7 +198,7 @@ def receiver_test(n, px, py, pz, nx, ny, nz, node_pts, node_nrm, node_cen, node_
             break
     if not front:
         return -1
-    if node_child_count[n] > 0 and dx * dx + dy * dy + dz * dz < near2 * node_area[n]:
+    if node_child_count[n] > 0 and dx * dx + dy * dy + dz * dz < near2[n] * node_area[n]:
         return 1
     return 0
 

@@ -29,8 +29,8 @@ import numpy as np
 from ..accel import BSPTree, ConvexParts, build_occluders, occluder_faces
 from ..errors import SolverError
 from ..kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
-from ..kernels.shoot import (MAX_VIS, PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae,
-                             count_front, flag_corner_shadows, flag_neighbours, gather_blocks, gather_to_elements, node_ray_origins, node_unshot,
+from ..kernels.shoot import (MAX_VIS, NEAR_FIELD_ERROR, NEAR_FIELD_MAX, PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae,
+                             count_front, flag_corner_shadows, flag_neighbours, gather_blocks, gather_to_elements, node_near_field, node_ray_origins, node_unshot,
                              record_blocks, record_rows, refine_penumbrae, row_lengths, select_subsources, shoot,
                              shoot_hemicubes, shoot_rows, vis_weights)
 from ..memory import shot_rows_budget
@@ -95,7 +95,8 @@ class ShotRows:
     (:func:`node_ray_origins`) does in an unrecorded shot, on four points.
     A recording is of the patch's cut by edge and shape alone (every node, dark or
     not) and serves every shot whose subsources are nodes of it: all shots but
-    those whose power cut a node further (``max_subsource_power``).
+    those whose power cut a node further (``max_subsource_power``), with the near
+    fields the patch's nodes got at its first shot (:meth:`HybridShots._near_field`).
     At most ``budget`` bytes are kept (and while recording, at most twice that);
     patches that do not fit shoot as before.  The memory estimate (budget.py) counts
     them (``ROW_BYTES_PER_RECEIVER``), and the budget shrinks when memory is short
@@ -124,11 +125,12 @@ class ShotRows:
         self.used -= sum(a.nbytes for a in self.rows.pop(p))
         return None
 
-    def record(self, p: int, mesh: ReceiverMesh, subs: np.ndarray, settings: Settings, near2: float, packed,
+    def record(self, p: int, mesh: ReceiverMesh, subs: np.ndarray, settings: Settings, near2: np.ndarray, packed,
                rays: np.ndarray):
         """Record patch ``p``'s cut by edge and shape (:func:`record_rows`, the rays
-        cast into ``rays``) and return its rows; None, and nothing cast, when that cut
-        does not hold ``subs`` or its rows do not fit."""
+        cast into ``rays``) with the nodes' near fields ``near2`` (N,), and return its
+        rows; None, and nothing cast, when that cut does not hold ``subs`` or its rows
+        do not fit."""
         if self._geo is None:
             self._geo = np.empty(max(1, mesh.node_area.shape[0]), np.int32)
             self._ones = np.ones((mesh.node_area.shape[0], 3))
@@ -356,6 +358,7 @@ class HybridShots(Shots):
         if gathered is not None and settings.penumbra != "off":
             raise SolverError("gathering before reflectance needs penumbra='off'")
         self.unshot, self.gathered = unshot, gathered
+        self.start = unshot.copy()
         self.ones = np.ones((V, 3)) if gathered is not None else None
         self.received = np.zeros((V, 3))
         self.d_rad = np.zeros((V, 3))
@@ -384,6 +387,11 @@ class HybridShots(Shots):
         self.idle = E == 0 or self.emitted <= 0.0 or not np.any(self.elem_power > 0)
         self.max_power = settings.max_subsource_power * self.emitted
         self.near2 = settings.near_distance**2
+        # every node's near field (node_near_field: wider where its radiosity varies)
+        self.node_near2 = np.full(max(1, mesh.node_area.shape[0]), self.near2)
+        self.elem_b = np.zeros((E, 3))
+        self.near_fixed = np.zeros(len(mesh.patch_roots), bool)
+        self.node_b = np.zeros((max(1, mesh.node_area.shape[0]), 3))
         self.total_rays = 0
         self.total_subs = 0
         self.hc_shots = 0
@@ -432,6 +440,8 @@ class HybridShots(Shots):
         vpos = mesh.vertex_sample
         ns, ne = int(mesh.patch_node_start[p]), int(mesh.patch_node_stop[p])
         node_unshot(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, unshot, mesh.node_area, node_u)
+        if not self.near_fixed[p]:
+            self._near_field(p, ns, ne)
         if self.ray_origin == "power":
             node_ray_origins(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, unshot,
                              self.elem_cen, lum, mesh.node_centroid, node_org)
@@ -450,7 +460,7 @@ class HybridShots(Shots):
         if self.cache is not None and not (settings.penumbra != "off" and self.lights[p]):
             rows = self.cache.lookup(p, subs[:k])
             if rows is None and self.patch_shots[p] >= RECORD_AFTER:
-                rows = self.cache.record(p, mesh, subs[:k], settings, self.near2, self.packed, rays)
+                rows = self.cache.record(p, mesh, subs[:k], settings, self.node_near2, self.packed, rays)
         t_cache = time.perf_counter() - t_cache
         use_hc = rows is None and self.mode == "hemicube+rays"
         n_tests = 0
@@ -483,7 +493,7 @@ class HybridShots(Shots):
                     vpos, mesh.vertex_normal, vrho, mesh.vertex_receiver,
                     mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
                     mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
-                    subs, k, self.near2, settings.ray_epsilon,
+                    subs, k, self.node_near2, settings.ray_epsilon,
                     *self.packed,
                     d_rad, rays, mixed,
                 )
@@ -513,6 +523,28 @@ class HybridShots(Shots):
         self.total_subs += k
         return 1
 
+    def _near_field(self, p: int, ns: int, ne: int) -> None:
+        """Patch ``p``'s nodes' near fields (:func:`node_near_field`), fixed at its first shot
+        from the variation of its radiosity then: what it had unshot at the start (its
+        emission, or a two-level bake's reflected direct light) and all it received since.
+
+        Fixed, so that every shot of a patch reaches the vertices through the same
+        weights: the bake then converges to the fixed point of one linear system (a
+        closed room of uniform emission and reflectance stays uniform to the
+        tolerance, tests/test_methods.py).  Widened from shot to shot, they made the
+        furnace box's corners 0.7 % off (max edge 1/8 of its side); fixed, 0.08 %
+        (6e-6 with the thesis' near field alone; 0.09 % against 0.39 % at 1/4 of the
+        side); and they would record the patch's rows again and again."""
+        mesh = self.mesh
+        l0, l1 = int(mesh.patch_leaf_start[p]), int(mesh.patch_leaf_stop[p])
+        elem_b = self.elem_b
+        elem_b[l0:l1] = self.start[l0:l1] + self.received[mesh.element_vertices[l0:l1]].mean(axis=1)
+        node_unshot(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, elem_b, mesh.node_area,
+                    self.node_b)
+        node_near_field(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, elem_b, self.node_b, self.lum,
+                        self.near2, NEAR_FIELD_ERROR, NEAR_FIELD_MAX, self.node_near2)
+        self.near_fixed[p] = True
+
     def _shoot_hemicubes(self, k: int) -> None:
         """The §4.1 item-buffer pre-test at every subsource, a ray only where it is ambiguous."""
         mesh, settings, bsp = self.mesh, self.settings, self.bsp
@@ -536,7 +568,7 @@ class HybridShots(Shots):
                 mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver,
                 mesh.node_points, mesh.node_normal, self.node_org, mesh.node_area,
                 mesh.node_child_start, mesh.node_child_count, mesh.node_children, self.node_u,
-                self.subs, s0, s1, self.near2, settings.ray_epsilon,
+                self.subs, s0, s1, self.node_near2, settings.ray_epsilon,
                 *self.packed,
                 self.hc_ids, self.hc_tri, self.hc_cz, self.hc_cf, self.hc_frames, self.R,
                 self.vf_start, self.vf_stop, self.vf_faces,
@@ -574,13 +606,13 @@ class HybridShots(Shots):
             else:
                 clip_subs = self.subs[:k]
             clip_penumbrae(
-                *args, clip_subs, len(clip_subs), self.near2, settings.ray_epsilon,
+                *args, clip_subs, len(clip_subs), self.node_near2, settings.ray_epsilon,
                 float(settings.penumbra_tolerance), *self.packed, *self.parts, self.lum, self.received,
                 self.mixed, self.d_rad, self.rays, self.clips, self.clip_fallbacks,
             )
         else:
             refine_penumbrae(
-                *args, self.subs, k, self.near2, settings.ray_epsilon, float(settings.penumbra_tolerance),
+                *args, self.subs, k, self.node_near2, settings.ray_epsilon, float(settings.penumbra_tolerance),
                 PENUMBRA_MAX_DEPTH, PENUMBRA_BISECT, PENUMBRA_REACH,
                 *self.packed, self.lum, self.received,
                 self.mixed, self.d_rad, self.rays,
