@@ -14,10 +14,14 @@ Scenes and references (all at the receiving vertices' sample points):
   of the visible part of the emitter, computed per vertex by exact polygon
   clipping (tests/exact_reference.py, independent numpy code) and Baum's /
   Lambert's contour formula;
-* ``cornell``: samples/cornell_box.usda against a converged fine run of the
-  hybrid (max edge 0.03 m, tolerance 1e-4; 6,860 vertices); every coarser mesh's vertices
-  are vertices of the fine mesh (longest-edge bisection nests), matched by
-  position, face and side.
+* ``cornell``: the pre-meshed Cornell box of ``benchmarks/reference_scenes.py``
+  (walls of 8 x 8 quads, blocks standing on the floor, the light in a hole of the
+  ceiling) against Radiance (an independent renderer): the values stored in
+  ``tests/data/references/cornell_premeshed.npz`` by ``benchmarks/accuracy.py
+  --store`` at 400 of its input vertices (every mesh has them; each stored point is
+  matched to the nearest sample point of its face, ``accuracy.stored_vertices``).
+  Only those vertices are compared.  Not a converged run of this solver, which
+  would share its biases.
 
 Sweeps: hemicube resolution (hemicube), disks per source (wallace), subsource
 limits (hybrid: ``max_subsource_edge``, ``near_distance``) and mesh density
@@ -45,6 +49,7 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "benchmarks"))
 
 from exact_reference import visible_form_factors  # noqa: E402
 
@@ -61,8 +66,9 @@ from radiosity_usd.solve import solve
 BOX = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0], [0, 0, 1], [1, 0, 1], [1, 1, 1], [0, 1, 1]], float)
 INWARD = [[0, 1, 2, 3], [4, 7, 6, 5], [0, 4, 5, 1], [1, 5, 6, 2], [2, 6, 7, 3], [3, 7, 4, 0]]
 
-#: fine reference run of the Cornell box
-CORNELL_REFERENCE = dict(max_edge=0.03, tolerance=1e-4)
+#: the Cornell box's reference: Radiance values stored by benchmarks/accuracy.py --store
+CORNELL_REFERENCE = dict(scene="cornell_premeshed", renderer="Radiance (rtrace, benchmarks/radiance_reference.py)",
+                         values="tests/data/references/cornell_premeshed.npz")
 
 
 # ------------------------------------------------------------------ scenes and references
@@ -111,24 +117,20 @@ def blocker_scene():
     return scene, reference
 
 
-def _vertex_keys(mesh):
-    p = np.round(mesh.ref_points[mesh.vertex_point], 9)
-    return {(tuple(p[i]), int(mesh.vertex_face[i]), int(mesh.vertex_side[i])): i for i in range(mesh.n_vertices)}
-
-
 def cornell_scene(log):
-    scene = read_stage(ROOT / "samples" / "cornell_box.usda")
-    t = time.perf_counter()
-    ref = solve(scene, Settings(**CORNELL_REFERENCE))
-    log(f"cornell reference: {ref.mesh.n_vertices} vertices, {time.perf_counter() - t:.1f} s")
-    keys = _vertex_keys(ref.mesh)
+    import accuracy
+    import reference_scenes
+
+    d = Path(tempfile.mkdtemp(prefix="speed_accuracy_"))
+    scene = read_stage(reference_scenes.cornell_premeshed(d / "cornell_premeshed.usda"))
+    ref = np.load(ROOT / CORNELL_REFERENCE["values"])
+    spread = float(np.mean((ref["standard_error"] @ LUMINANCE) / np.maximum(ref["radiosity"] @ LUMINANCE, 1e-30)))
+    log(f"cornell reference: Radiance at {len(ref['points'])} input vertices, {int(ref['repeats'])} paths each, "
+        f"mean relative standard error {spread:.2%}")
 
     def reference(sol):
-        # a finer emitter (a smaller max_subsource_power refines it) has vertices the reference
-        # lacks: NaN there, left out of the comparison
-        idx = np.array([keys.get(k, -1) for k in _vertex_keys(sol.mesh)])
-        out = ref.radiosity[np.maximum(idx, 0)].copy()
-        out[idx < 0] = np.nan
+        out = np.full((sol.mesh.n_vertices, 3), np.nan)
+        out[accuracy.stored_vertices(sol.mesh, ref["points"], ref["faces"])] = ref["radiosity"]
         return out
 
     return scene, reference
@@ -138,7 +140,7 @@ def cornell_scene(log):
 def sweeps(scene_name: str, quick: bool):
     """[(method, label, settings kwargs, disks)] for one scene: every knob at the first mesh
     density, the methods' defaults (hemicube R = 64) at the finer ones."""
-    h = {"furnace": (0.25, 0.125), "squares": (0.1, 0.05), "blocker": (0.25, 0.125), "cornell": (0.12, 0.06)}[scene_name]
+    h = {"furnace": (0.25, 0.125), "squares": (0.1, 0.05), "blocker": (0.25, 0.125), "cornell": (0.108, 0.054)}[scene_name]
     res = (16, 32, 64) if quick or scene_name == "cornell" else (16, 32, 64, 128)
     disks = (1, 4, 16) if quick else (1, 4, 16, 64)
     out = []
@@ -200,7 +202,8 @@ def warm_up():
     """Compile every kernel on a tiny scene so that no timing includes numba compilation."""
     scene, _ = squares_scene()
     for m in ("hybrid", "hemicube", "wallace"):
-        solve(scene, Settings(method=m, max_edge=0.5, tolerance=0.5, hemicube_resolution=16))
+        extra = dict(hemicube_resolution=16) if m == "hemicube" else {}  # a setting a method does not use is refused
+        solve(scene, Settings(method=m, max_edge=0.5, tolerance=0.5, **extra))
     solve_wallace(scene, Settings(max_edge=0.5, tolerance=0.5).resolved(scene), disks=2)
 
 
