@@ -6,7 +6,10 @@ setting), ``time_s`` (wall seconds) and the error metrics
 :func:`plot_speed_accuracy` draws one panel per scene: time on a log axis
 against the error (log), one line per method (its points in order of time),
 and the Pareto front over all methods of the scene (no other point is both
-faster and more accurate) as a dashed step line with ringed points.
+faster and more accurate) as a dashed step line with ringed, numbered points.
+Beside each panel a table lists every point (number, method, setting, time,
+error): the points carry no text of their own, which overlapped where points
+crowd.
 matplotlib is optional (the ``chart`` extra) and imported only here.
 """
 
@@ -86,9 +89,12 @@ def plot_speed_accuracy(records: list[dict], outputs, *, metric: str = "mean_rel
     scenes = list(dict.fromkeys(r["scene"] for r in records))
     cols = min(2, len(scenes))
     rows = (len(scenes) + cols - 1) // cols
-    fig, axes = plt.subplots(rows, cols, figsize=(6.2 * cols, 4.4 * rows), squeeze=False)
+    fig, grid = plt.subplots(rows, 2 * cols, figsize=(8.4 * cols, 4.6 * rows), squeeze=False,
+                             gridspec_kw={"width_ratios": [3.0, 1.5] * cols})
+    axes = grid[:, 0::2]
+    keys = grid[:, 1::2]
     floor = 1e-6
-    for ax, scene in zip(axes.ravel(), scenes):
+    for ax, key, scene in zip(axes.ravel(), keys.ravel(), scenes):
         rs = [r for r in records if r["scene"] == scene and np.isfinite(r.get(metric, np.nan))]
         t = np.array([r["time_s"] for r in rs])
         e = np.maximum(np.array([r[metric] for r in rs]), floor)
@@ -97,22 +103,29 @@ def plot_speed_accuracy(records: list[dict], outputs, *, metric: str = "mean_rel
             idx.sort(key=lambda i: t[i])
             colour, marker = STYLE.get(method, ("#555555", "x"))
             ax.plot(t[idx], e[idx], marker=marker, color=colour, lw=1.4, ms=5, label=method)
-            for i in idx:
-                ax.annotate(rs[i]["label"], (t[i], e[i]), textcoords="offset points", xytext=(4, 3),
-                            fontsize=6.5, color=colour)
         front = np.nonzero(pareto_front(t, e))[0]
         front = front[np.argsort(t[front])]
         if front.size:
             ax.step(t[front], e[front], where="post", ls="--", color="black", lw=0.9, label="Pareto front")
             ax.scatter(t[front], e[front], s=90, facecolors="none", edgecolors="black", lw=1.0, zorder=3)
+            for i in front:
+                ax.annotate(str(i + 1), (t[i], e[i]), textcoords="offset points", xytext=(5, 4), fontsize=7,
+                            fontweight="bold")
+        on_front = set(front.tolist())
+        key.axis("off")
+        lines = [f"{'*' if i in on_front else ' '}{i + 1:>2} {r['method'][:4]:4} {r['label'][:22]:22} "
+                 f"{t[i]:7.3g} s {e[i]:8.2e}" for i, r in enumerate(rs)]
+        key.text(0.0, 1.0, "  #  method setting" + " " * 17 + "time     error\n" + "\n".join(lines),
+                 family="monospace", fontsize=6.2, va="top", ha="left", transform=key.transAxes)
         ax.set_xscale("log")
         ax.set_yscale("log")
+        ax.xaxis.set_minor_formatter(plt.NullFormatter())  # the minor labels of a short log axis overlap
         ax.set_title(scene, fontsize=10)
         ax.set_xlabel("wall time (s, log)")
         ax.set_ylabel(METRICS[metric] + " (log)")
         ax.grid(True, which="both", alpha=0.25)
         ax.legend(fontsize=7.5, loc="best")
-    for ax in axes.ravel()[len(scenes):]:
+    for ax in list(axes.ravel()[len(scenes):]) + list(keys.ravel()[len(scenes):]):
         ax.set_visible(False)
     if title:
         fig.suptitle(title, fontsize=11)
