@@ -40,6 +40,7 @@ from radiosity_usd.io.usd_reader import read_stage  # noqa: E402
 from radiosity_usd.scene import LUMINANCE  # noqa: E402
 from radiosity_usd.settings import Settings  # noqa: E402
 from radiosity_usd.solve import solve  # noqa: E402
+from scale import setting_overrides  # noqa: E402
 
 STORE = ROOT / "tests" / "data" / "references"
 
@@ -117,18 +118,6 @@ def stored_vertices(mesh, points, faces) -> np.ndarray:
     return out
 
 
-def bake_settings(pairs) -> Settings:
-    """``Settings`` from ``KEY=VALUE`` strings (numbers parsed as such)."""
-    kw = {}
-    for pair in pairs:
-        key, _, value = pair.partition("=")
-        try:
-            kw[key.replace("-", "_")] = float(value) if any(c in value for c in ".e") else int(value)
-        except ValueError:
-            kw[key.replace("-", "_")] = value
-    return Settings(**kw)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--scenes", default="box_on_floor,cornell_premeshed,furniture_room")
@@ -141,10 +130,10 @@ def main(argv=None) -> int:
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a bake setting (Settings field), repeatable; default settings otherwise")
     args = p.parse_args(argv)
-    settings = bake_settings(args.set)
+    settings = Settings(**setting_overrides(args.set))
     if not args.stored:
         import radiance_reference as rr
-    out = {"floor": args.floor, "settings": dict(pair.partition("=")[::2] for pair in args.set), "scenes": {}}
+    out = {"floor": args.floor, "settings": setting_overrides(args.set), "scenes": {}}
     with tempfile.TemporaryDirectory() as d:
         for name in args.scenes.split(","):
             path = scene_file(name, pathlib.Path(d))

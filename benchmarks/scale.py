@@ -43,6 +43,16 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "samples"))
 
 
+def setting_overrides(items) -> dict:
+    """``{name: value}`` from ``NAME=VALUE`` strings (``--set``): JSON where the value looks like
+    a number, list, object or true / false / null, else the string."""
+    extra = {}
+    for item in items:
+        name, _, value = item.partition("=")
+        extra[name.strip()] = json.loads(value) if value.strip()[:1] in "0123456789-.[{tfn" else value
+    return extra
+
+
 # ----------------------------------------------------------------------------- child
 
 
@@ -605,10 +615,7 @@ def main(argv=None) -> int:
     cells = build_scale._cells(args.cells)
     scene_path = build_scale.build(tmp, cells=cells, lights=args.lights)
     targets_v = [int(v) for v in args.vertices.split(",")]
-    extra = {}
-    for item in args.set:
-        name, _, value = item.partition("=")
-        extra[name.strip()] = json.loads(value) if value.strip()[:1] in "0123456789-.[{tfn" else value
+    extra = setting_overrides(args.set)
     plan = build_scale.plan(scene_path, targets_v)
     print(json.dumps({"plan": plan}), file=sys.stderr, flush=True)
     rows = []

@@ -19,12 +19,13 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+import accuracy  # noqa: E402
 from radiosity_usd.io.usd_reader import read_stage  # noqa: E402
 from radiosity_usd.scene import LUMINANCE  # noqa: E402
 from radiosity_usd.settings import Settings  # noqa: E402
 from radiosity_usd.solve import solve  # noqa: E402
 
-STORE = ROOT / "tests" / "data" / "references"
+STORE = accuracy.STORE
 
 #: (mean, p95) relative error of the default bake (docs/accuracy.md; box 3.9 %, 14.2 %;
 #: Cornell 3.2 %, 15.5 %; furniture room 7.5 %, 29 %; when the values were stored, before
@@ -35,24 +36,15 @@ BOUNDS = {"box_on_floor": (0.045, 0.165), "cornell_premeshed": (0.037, 0.18), "f
 pytestmark = pytest.mark.slow
 
 
-def _scene(name, tmp_path):
-    if name == "furniture_room":
-        return read_stage(ROOT / "samples" / "furniture_room.usda")
-    import reference_scenes
-
-    return read_stage(reference_scenes.SCENES[name](tmp_path / f"{name}.usda"))
-
-
 @pytest.mark.parametrize("name", sorted(BOUNDS))
 def test_the_default_bake_is_no_worse_than_when_the_reference_was_stored(name, tmp_path):
     ref = np.load(STORE / f"{name}.npz")
-    sol = solve(_scene(name, tmp_path), Settings())
+    sol = solve(read_stage(accuracy.scene_file(name, tmp_path)), Settings())
     index = {tuple(p): i for i, p in enumerate(sol.mesh.vertex_sample)}
     v = np.array([index[tuple(p)] for p in ref["points"]])  # the same points: meshing is deterministic
     assert np.array_equal(sol.mesh.vertex_face[v], ref["faces"])
-    lb, lr = sol.radiosity[v] @ LUMINANCE, ref["radiosity"] @ LUMINANCE
-    lit = lr >= 0.05 * lr.mean()
-    rel = np.abs(lb - lr)[lit] / lr[lit]
+    lit, rel = accuracy.errors(sol.radiosity[v], ref["radiosity"], 0.05)
+    lr = ref["radiosity"] @ LUMINANCE
     spread = (ref["standard_error"] @ LUMINANCE)[lit] / lr[lit]
     assert spread.mean() < 0.02  # the stored reference is precise enough to tell
     mean, p95 = BOUNDS[name]

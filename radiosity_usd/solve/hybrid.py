@@ -29,10 +29,11 @@ import numpy as np
 from ..accel import BSPTree, ConvexParts, build_occluders, occluder_faces
 from ..errors import SolverError
 from ..kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
-from ..kernels.shoot import (MAX_VIS, NEAR_FIELD_ERROR, NEAR_FIELD_MAX, PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae,
-                             count_front, flag_corner_shadows, flag_neighbours, gather_blocks, gather_to_elements, node_near_field, node_ray_origins, node_unshot,
-                             record_blocks, record_rows, refine_penumbrae, row_lengths, select_subsources, shoot,
-                             shoot_hemicubes, shoot_rows, vis_weights)
+from ..kernels.shoot import (MAX_VIS, NEAR_FIELD_ERROR, NEAR_FIELD_MAX, PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH,
+                             PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae, count_front, flag_corner_shadows,
+                             flag_neighbours, gather_blocks, gather_to_elements, node_near_field, node_ray_origins,
+                             node_unshot, record_blocks, record_rows, refine_penumbrae, row_lengths,
+                             select_subsources, shoot, shoot_hemicubes, shoot_rows, vis_weights)
 from ..memory import shot_rows_budget
 from ..meshing import LUMINANCE, ReceiverMesh
 from ..settings import VISIBILITY_METHODS, Settings
@@ -358,7 +359,6 @@ class HybridShots(Shots):
         if gathered is not None and settings.penumbra != "off":
             raise SolverError("gathering before reflectance needs penumbra='off'")
         self.unshot, self.gathered = unshot, gathered
-        self.start = unshot.copy()
         self.ones = np.ones((V, 3)) if gathered is not None else None
         self.received = np.zeros((V, 3))
         self.d_rad = np.zeros((V, 3))
@@ -389,9 +389,7 @@ class HybridShots(Shots):
         self.near2 = settings.near_distance**2
         # every node's near field (node_near_field: wider where its radiosity varies)
         self.node_near2 = np.full(max(1, mesh.node_area.shape[0]), self.near2)
-        self.elem_b = np.zeros((E, 3))
         self.near_fixed = np.zeros(len(mesh.patch_roots), bool)
-        self.node_b = np.zeros((max(1, mesh.node_area.shape[0]), 3))
         self.total_rays = 0
         self.total_subs = 0
         self.hc_shots = 0
@@ -441,7 +439,7 @@ class HybridShots(Shots):
         ns, ne = int(mesh.patch_node_start[p]), int(mesh.patch_node_stop[p])
         node_unshot(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, unshot, mesh.node_area, node_u)
         if not self.near_fixed[p]:
-            self._near_field(p, ns, ne)
+            self._near_field(p, ns, ne)  # after node_u: it is the nodes' mean at the first shot
         if self.ray_origin == "power":
             node_ray_origins(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, unshot,
                              self.elem_cen, lum, mesh.node_centroid, node_org)
@@ -526,7 +524,9 @@ class HybridShots(Shots):
     def _near_field(self, p: int, ns: int, ne: int) -> None:
         """Patch ``p``'s nodes' near fields (:func:`node_near_field`), fixed at its first shot
         from the variation of its radiosity then: what it had unshot at the start (its
-        emission, or a two-level bake's reflected direct light) and all it received since.
+        emission, or a two-level bake's reflected direct light) and all it received since,
+        which until that first shot is its unshot radiosity (in a schedule, with what waits
+        in ``pending``); ``node_u`` holds its nodes' means of it.
 
         Fixed, so that every shot of a patch reaches the vertices through the same
         weights: the bake then converges to the fixed point of one linear system (a
@@ -536,12 +536,13 @@ class HybridShots(Shots):
         (6e-6 with the thesis' near field alone; 0.09 % against 0.39 % at 1/4 of the
         side); and they would record the patch's rows again and again."""
         mesh = self.mesh
-        l0, l1 = int(mesh.patch_leaf_start[p]), int(mesh.patch_leaf_stop[p])
-        elem_b = self.elem_b
-        elem_b[l0:l1] = self.start[l0:l1] + self.received[mesh.element_vertices[l0:l1]].mean(axis=1)
-        node_unshot(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, elem_b, mesh.node_area,
-                    self.node_b)
-        node_near_field(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, elem_b, self.node_b, self.lum,
+        elem, node = self.unshot, self.node_u
+        if self.pending is not None:
+            elem = self.unshot + self.pending
+            node = np.empty_like(self.node_u)
+            node_unshot(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, elem, mesh.node_area,
+                        node)
+        node_near_field(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, elem, node, self.lum,
                         self.near2, NEAR_FIELD_ERROR, NEAR_FIELD_MAX, self.node_near2)
         self.near_fixed[p] = True
 
