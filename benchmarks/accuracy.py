@@ -105,16 +105,28 @@ def errors(b, b_ref, floor):
 def stored_vertices(mesh, points, faces) -> np.ndarray:
     """The output vertex of each stored point: on the same face, the nearest sample point.
     A mesh of other settings samples an edge vertex at a different hair inside its face
-    (``sample_positions``), so the match is by distance (at most 1e-4 of the scene)."""
+    (``sample_positions``), so the match is by distance (at most 1e-4 of the scene).
+    Vertices of the hidden part of a face (under a block, ``ReceiverMesh.element_hidden``)
+    are candidates only when no lit one is that near (a point under a block): a stored
+    point on a contact line is the lit side's."""
     scale = float(np.ptp(mesh.vertex_sample, axis=0).max()) or 1.0
     out = np.empty(len(points), np.int64)
+    lit = np.ones(mesh.n_vertices, bool)
+    if getattr(mesh, "element_hidden", None) is not None and mesh.element_hidden.any():
+        lit[np.unique(mesh.element_vertices[mesh.element_hidden])] = False
     for i, (q, f) in enumerate(zip(points, faces)):
-        on = np.nonzero((mesh.vertex_face == f) & mesh.vertex_receiver)[0]
-        d = np.linalg.norm(mesh.vertex_sample[on] - q, axis=1)
-        j = int(np.argmin(d))
-        if d[j] > 1e-4 * scale:
+        face = (mesh.vertex_face == f) & mesh.vertex_receiver
+        j, d = -1, np.inf
+        for on in (np.nonzero(face & lit)[0], np.nonzero(face)[0]):  # lit first, then any
+            if on.size:
+                dist = np.linalg.norm(mesh.vertex_sample[on] - q, axis=1)
+                k = int(np.argmin(dist))
+                j, d = int(on[k]), float(dist[k])
+                if d <= 1e-4 * scale:
+                    break
+        if d > 1e-4 * scale:
             raise SystemExit(f"stored point {i} has no output vertex of face {int(f)} within 1e-4 of the scene")
-        out[i] = on[j]
+        out[i] = j
     return out
 
 

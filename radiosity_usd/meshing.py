@@ -37,6 +37,7 @@ import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
 
+from .contacts import cut_contacts
 from .errors import SolverError
 from .scene import FACE_KIND_OCCLUDER, FACE_KIND_SURFACE, LUMINANCE, Scene
 
@@ -91,6 +92,7 @@ class ReceiverMesh:
     patch_leaf_stop: np.ndarray
     patch_roots: list  # per patch, int32 array of root nodes
     element_raw: np.ndarray | None = None  # (E,) int64 forest node of each element (see Forest)
+    element_hidden: np.ndarray | None = None  # (E,) bool: under a surface standing on the face (contacts)
 
     @property
     def n_vertices(self) -> int:
@@ -211,6 +213,9 @@ class Forest:
         self.cur = tris.astype(np.int64)
         self.cur_node = np.arange(tris.shape[0], dtype=np.int64)
         self.cur_face = tri_face.astype(np.int64)
+        #: nodes hidden under a surface standing on their face (:mod:`radiosity_usd.contacts`);
+        #: their descendants inherit it
+        self.hidden_nodes = np.zeros(0, np.int64)
 
     @property
     def node_tri(self):
@@ -255,6 +260,33 @@ class Forest:
         a = self.cur[rows, lmax]
         b = self.cur[rows, (lmax + 1) % 3]
         return top, a, b
+
+    def apply_cut(self, cut) -> int:
+        """Split the leaves that :func:`radiosity_usd.contacts.cut_contacts` cut (``cut``
+        was made from ``cur`` / ``cur_face`` over ``pts``): each such leaf gets its pieces
+        as children.  Returns the number of leaves split."""
+        n_new = cut.points.shape[0] - self.pts.shape[0]
+        if n_new < 0:
+            raise SolverError("a contact cut must keep the forest's points")
+        src = np.asarray(cut.triangle_source, np.int64)
+        counts = np.bincount(src, minlength=self.cur.shape[0])
+        same = counts[src] == 1
+        same &= np.all(cut.triangles == self.cur[src], axis=1)
+        self.pts, self.loc = cut.points, cut.local
+        self.parents = np.concatenate([self.parents, np.full((n_new, 2), -1, np.int32)])
+        new = np.nonzero(~same)[0]
+        node = np.where(same, self.cur_node[src], -1)
+        ids = self.n_nodes + np.arange(new.size)
+        node[new] = ids
+        self._tri.append(cut.triangles[new].astype(np.int64))
+        self._parent.append(self.cur_node[src[new]])
+        self._face.append(self.cur_face[src[new]])
+        self.n_nodes += new.size
+        self.cur = cut.triangles.astype(np.int64)
+        self.cur_face = self.cur_face[src]
+        self.cur_node = node
+        self.hidden_nodes = np.union1d(self.hidden_nodes, node[cut.triangle_hidden])
+        return int(np.unique(src[new]).size)
 
     def refine_marked(self, need, split_at=None):
         """Split every leaf row with ``need`` at its longest edge, with conforming closure.
@@ -488,7 +520,10 @@ def build_nested_meshes(
 def meshed_forest(scene: Scene, h_face: np.ndarray) -> Forest:
     """The bisection forest of every meshed face, refined to the per-face maximum edge."""
     meshed = scene.face_kind[scene.triangle_face] != FACE_KIND_OCCLUDER
-    return _refine_forest(scene.points, scene.local_points, scene.triangles[meshed], scene.triangle_face[meshed], h_face)
+    fo = _refine_forest(scene.points, scene.local_points, scene.triangles[meshed], scene.triangle_face[meshed], h_face)
+    # contact lines cut the refined elements they cross (their pieces become children)
+    fo.apply_cut(cut_contacts(scene, fo.pts, fo.loc, fo.cur, fo.cur_face))
+    return fo
 
 
 def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> ReceiverMesh:
@@ -614,9 +649,10 @@ def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> R
     elem_side = node_side[leaf_nodes]
     elem_area = node_area[leaf_nodes]
     E = elem_tri.shape[0]
+    elem_hidden = _element_hidden(fo, node_raw[leaf_nodes], node_parent)
 
     # ------------------------------------------------------------- vertex splitting
-    vid = _split_vertices(scene, elem_tri, elem_face, elem_side, fn, crease_angle_deg)
+    vid = _split_vertices(scene, elem_tri, elem_face, elem_side, fn, crease_angle_deg, elem_hidden)
     V = int(vid.max()) + 1 if E else 0
     element_vertices = vid.reshape(E, 3).astype(np.int32)
     corner_point = elem_tri.reshape(-1)
@@ -638,6 +674,16 @@ def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> R
     emission_face = math.pi * scene.face_emission
     vertex_pos = pts[vertex_point]
     vertex_sample = sample_positions(vertex_pos, element_vertices, pts[elem_tri].mean(axis=1))
+    # the hidden part of a face takes no light and shoots none
+    vertex_hidden = np.zeros(V, bool)
+    vertex_hidden[vid] = np.repeat(elem_hidden, 3)
+    vertex_reflectance = scene.face_reflectance[vertex_face]
+    vertex_emission = emission_face[vertex_face]
+    element_emission = emission_face[elem_face]
+    if elem_hidden.any():
+        vertex_reflectance = np.where(vertex_hidden[:, None], 0.0, vertex_reflectance)
+        vertex_emission = np.where(vertex_hidden[:, None], 0.0, vertex_emission)
+        element_emission = np.where(elem_hidden[:, None], 0.0, element_emission)
     return ReceiverMesh(
         ref_points=pts,
         ref_local=loc,
@@ -645,8 +691,8 @@ def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> R
         vertex_point=vertex_point.astype(np.int32),
         vertex_sample=vertex_sample,
         vertex_normal=np.ascontiguousarray(vertex_normal),
-        vertex_reflectance=np.ascontiguousarray(scene.face_reflectance[vertex_face]),
-        vertex_emission=np.ascontiguousarray(emission_face[vertex_face]),
+        vertex_reflectance=np.ascontiguousarray(vertex_reflectance),
+        vertex_emission=np.ascontiguousarray(vertex_emission),
         vertex_receiver=scene.face_kind[vertex_face] == FACE_KIND_SURFACE,
         vertex_face=vertex_face.astype(np.int32),
         vertex_side=vertex_side,
@@ -654,7 +700,7 @@ def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> R
         element_face=elem_face.astype(np.int32),
         element_side=elem_side,
         element_area=elem_area,
-        element_emission=np.ascontiguousarray(emission_face[elem_face]),
+        element_emission=np.ascontiguousarray(element_emission),
         node_points=np.ascontiguousarray(node_points),
         node_normal=np.ascontiguousarray(node_normal),
         node_centroid=np.ascontiguousarray(node_centroid),
@@ -673,7 +719,27 @@ def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> R
         patch_leaf_stop=np.array(p_le, np.int32),
         patch_roots=[_roots_in_range(int(s), int(e), subtree) for s, e in zip(p_ns, p_ne)],
         element_raw=node_raw[leaf_nodes].astype(np.int64),
+        element_hidden=elem_hidden,
     )
+
+
+def _element_hidden(fo, elem_raw, node_parent) -> np.ndarray:
+    """Elements that are, or descend from, a node in ``fo.hidden_nodes``."""
+    ids = getattr(fo, "hidden_nodes", None)
+    if ids is None or ids.size == 0:
+        return np.zeros(elem_raw.shape[0], bool)
+    flag = np.zeros(node_parent.shape[0], bool)
+    flag[ids] = True
+    r = np.asarray(elem_raw, np.int64).copy()
+    out = flag[r]
+    while True:
+        p = node_parent[r]
+        up = p >= 0
+        if not up.any():
+            break
+        r[up] = p[up]
+        out[up] |= flag[r[up]]
+    return out
 
 
 #: how far (relative to the shortest incident element edge) a boundary vertex's
@@ -729,10 +795,10 @@ def _roots_in_range(s: int, e: int, subtree: np.ndarray) -> np.ndarray:
     return np.array(roots, np.int32)
 
 
-def _split_vertices(scene, elem_tri, elem_face, elem_side, fn, crease_angle_deg):
+def _split_vertices(scene, elem_tri, elem_face, elem_side, fn, crease_angle_deg, elem_hidden=None):
     """Vertex id of each element corner: corners at the same refined point, on
     elements that share an edge, the same side, and faces that meet smoothly,
-    are one vertex."""
+    are one vertex.  Hidden and lit elements (contact lines) never share one."""
     E = elem_tri.shape[0]
     if E == 0:
         return np.zeros(0, np.int64)
@@ -766,6 +832,8 @@ def _split_vertices(scene, elem_tri, elem_face, elem_side, fn, crease_angle_deg)
             & (np.einsum("ij,ij->i", fn[f1], fn[f2]) >= cos_crease)
         )
     )
+    if elem_hidden is not None:
+        smooth &= elem_hidden[el[i]] == elem_hidden[el[j]]
     i, j = i[smooth], j[smooth]
     rows = np.concatenate([c_lo[i], c_hi[i]])
     cols = np.concatenate([c_lo[j], c_hi[j]])

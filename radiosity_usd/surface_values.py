@@ -105,5 +105,8 @@ def apply_textures(scene: Scene, mesh) -> int:
     if mask.any():
         vr = np.array(mesh.vertex_reflectance, copy=True)
         vr[mask] = rho
+        hidden = getattr(mesh, "element_hidden", None)
+        if hidden is not None and hidden.any():  # the hidden part of a face reflects nothing
+            vr[np.unique(mesh.element_vertices[hidden])] = 0.0
         mesh.vertex_reflectance = np.ascontiguousarray(vr)
     return int(mask.sum())

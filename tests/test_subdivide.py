@@ -573,7 +573,8 @@ def test_form_factor_threshold_refines_until_every_element_is_below_it():
 def test_boundary_splits_stay_conforming_on_the_chair():
     # the chair's tilted and non-axis-aligned faces, three shots (the light's boundary splits
     # first): no point inside another element's edge of its face, areas kept, every point on
-    # its face's plane, and the smallest angle no worse than half the input's
+    # its face's plane, and the smallest angle no worse than half the input's away from
+    # contact lines
     from pathlib import Path
 
     from radiosity_usd.io.usd_reader import read_stage
@@ -611,4 +612,11 @@ def test_boundary_splits_stay_conforming_on_the_chair():
              for k in range(3)]
         return np.degrees(np.arccos(np.clip(np.max(c), -1, 1)))
 
-    assert smallest_angle(P[tri]) >= 0.5 * smallest_angle(scene.points[t])
+    # away from contact lines (the chair's legs on the floor): the elements a contact line
+    # cut have a corner the cut made (not an input point, not a split edge's point) and may
+    # be thinner (radiosity_usd/contacts.py)
+    made_by_cut = (m.ref_parents[:, 0] < 0) & (np.arange(P.shape[0]) >= scene.points.shape[0])
+    assert made_by_cut.any()
+    away = ~made_by_cut[tri].any(axis=1)
+    assert smallest_angle(P[tri[away]]) >= 0.5 * smallest_angle(scene.points[t])
+    assert smallest_angle(P[tri]) > 0.5

@@ -1,0 +1,476 @@
+"""Contact lines: the receiver mesh gets edges where a surface stands on another.
+
+Where a block stands on a floor, its side faces meet the floor along their bottom
+edges, inside the floor's faces.  Radiosity jumps there (a D0 discontinuity, Baum,
+Mann, Smith & Winget 1991): the floor under the block is dark, the floor beside it
+is lit.  A floor element that straddles the line is interpolated across the jump
+and, when it shoots, shoots as if half dark, so the block's own bottom edge, which
+sees mostly that element, comes out far too dark.
+
+:func:`cut_contacts` cuts the elements of every receiving face along the *contact
+segments* on it, once the mesh is refined to its maximum edge
+(:func:`radiosity_usd.meshing.meshed_forest`; an element's pieces become its children in
+the bisection forest, so the subsource trees keep their shape and a shot costs what it
+did):
+
+* a contact segment is a polygon edge of another face ``B`` (a surface or an
+  occluder, not coplanar with the receiving face ``A``) whose two ends lie in
+  ``A``'s plane, with ``B`` standing on ``A``'s front (some vertex of ``B`` in
+  front of the plane; either side when ``A`` is double-sided);
+* each element of ``A`` that a segment crosses is re-triangulated (constrained
+  Delaunay of the element's edges and the pieces of the segments inside it,
+  shapely/GEOS) so that the segments are edges; a point a segment puts on an
+  element edge is one point for both elements of that edge (the elements of a
+  neighbouring face get it too), so the result is conforming, and every input
+  vertex stays a vertex.  The pieces can be thin (a line passing near a corner);
+  bisection's angle bound holds only away from the lines;
+* the triangles are then told apart by the segments' faces: a triangle with an
+  edge on a segment lies behind ``B`` (``B``'s front normal points away from it)
+  or in front of it.  Regions of coplanar triangles joined by edges that are not
+  on segments share their status; a region with only "behind" evidence is
+  *hidden* (under the block).  Hidden triangles take no light and shoot none
+  (zero reflectance and emission in the mesh), and their vertices on the line are
+  split from the lit ones, so each side interpolates its own limit.
+
+Lengths are those of ``scene.points`` (metres).  New points get local (stage-unit)
+coordinates by barycentric interpolation in the input triangle they lie in, so they
+are exact under the prim's affine transform.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .geometry import face_normals
+from .scene import FACE_KIND_OCCLUDER, FACE_KIND_SURFACE, Scene
+
+#: distance tolerance, relative to the scene's bounding-box diagonal: a point this
+#: close to a plane lies in it, this close to a vertex or an edge lies on it
+CONTACT_TOL = 1e-7
+#: |cos| of the angle between two faces' normals above which they count as coplanar
+COPLANAR_COS = 1.0 - 1e-6
+
+
+@dataclass
+class ContactCut:
+    """The scene's triangulation cut along contact lines.  ``points`` / ``local``
+    start with the scene's own points (same ids); new points follow."""
+
+    points: np.ndarray  # (P', 3) world metres
+    local: np.ndarray  # (P', 3) stage units of the owning prim
+    triangles: np.ndarray  # (T', 3) int64 into points, wound like their face
+    triangle_face: np.ndarray  # (T',) int64
+    triangle_hidden: np.ndarray  # (T',) bool: under a surface standing on the face
+    triangle_source: np.ndarray  # (T',) int64 the input triangle each lies in
+    n_segments: int  # contact segments found
+    n_cut: int  # input triangles re-triangulated
+
+
+def _frame(n):
+    """Two unit vectors spanning the plane of unit normal ``n`` (right-handed with it)."""
+    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(n, a)
+    e1 /= np.linalg.norm(e1)
+    return e1, np.cross(n, e1)
+
+
+def _face_edges(scene: Scene):
+    """Every polygon edge: (face, a, b)."""
+    off = scene.face_offsets.astype(np.int64)
+    fv = scene.face_vertices.astype(np.int64)
+    counts = np.diff(off)
+    face = np.repeat(np.arange(scene.n_faces), counts)
+    nxt = np.arange(fv.size) + 1
+    last = off[1:] - 1
+    nxt[last[counts > 0]] = off[:-1][counts > 0]
+    return face, fv, fv[nxt]
+
+
+def _contact_pairs(scene, tris, tri_face, fn, tol):
+    """(edge face B, a, b, receiving face A) for every contact segment (a, b) of B on A."""
+    P = scene.points
+    eface, ea, eb = _face_edges(scene)
+    kinds = scene.face_kind
+    keep = (kinds[eface] == FACE_KIND_SURFACE) | (kinds[eface] == FACE_KIND_OCCLUDER)
+    eface, ea, eb = eface[keep], ea[keep], eb[keep]
+    recv_faces = np.unique(tri_face[kinds[tri_face] == FACE_KIND_SURFACE])
+    if eface.size == 0 or recv_faces.size == 0:
+        return (np.zeros(0, np.int64),) * 4
+    # candidates by distance: samples along every edge against each receiving face's sphere
+    from scipy.spatial import cKDTree
+
+    L = np.linalg.norm(P[eb] - P[ea], axis=1)
+    step = max(float(np.median(L)), tol)
+    ns = np.maximum(1, np.ceil(L / step).astype(np.int64))
+    edge_of = np.repeat(np.arange(L.size), ns)
+    first = np.cumsum(ns) - ns
+    k = np.arange(edge_of.size) - first[edge_of]
+    u = (k + 0.5) / ns[edge_of]
+    samples = P[ea[edge_of]] + u[:, None] * (P[eb[edge_of]] - P[ea[edge_of]])
+    tree = cKDTree(samples)
+    off = scene.face_offsets.astype(np.int64)
+    fv = scene.face_vertices.astype(np.int64)
+    centre = np.empty((recv_faces.size, 3))
+    radius = np.empty(recv_faces.size)
+    for i, f in enumerate(recv_faces):
+        c = P[fv[off[f]:off[f + 1]]]
+        lo, hi = c.min(axis=0), c.max(axis=0)
+        centre[i] = 0.5 * (lo + hi)
+        radius[i] = 0.5 * np.linalg.norm(hi - lo)
+    hits = tree.query_ball_point(centre, radius + 0.5 * step * 1.01 + tol)
+    counts = np.array([len(h) for h in hits], np.int64)
+    if counts.sum() == 0:
+        return (np.zeros(0, np.int64),) * 4
+    A = np.repeat(recv_faces, counts)
+    E = edge_of[np.concatenate([np.asarray(h, np.int64) for h in hits if len(h)])]
+    pair = np.unique(np.stack([A, E], 1), axis=0)
+    A, E = pair[:, 0], pair[:, 1]
+    B = eface[E]
+    n = fn[A]
+    d = np.einsum("ij,ij->i", n, P[fv[off[A]]])
+    da = np.einsum("ij,ij->i", n, P[ea[E]]) - d
+    db = np.einsum("ij,ij->i", n, P[eb[E]]) - d
+    ok = (np.abs(da) < tol) & (np.abs(db) < tol) & (B != A)
+    ok &= np.abs(np.einsum("ij,ij->i", fn[B], n)) < COPLANAR_COS
+    A, E, B, n, d = A[ok], E[ok], B[ok], n[ok], d[ok]
+    # B stands on A's front (either side of a double-sided A)
+    front = np.zeros(A.size, bool)
+    for i in range(A.size):
+        h = P[fv[off[B[i]]:off[B[i] + 1]]] @ n[i] - d[i]
+        front[i] = h.max() > tol or (scene.face_double_sided[A[i]] and h.min() < -tol)
+    return B[front], ea[E[front]], eb[E[front]], A[front]
+
+
+class _Points:
+    """The growing point set; one id per edge point (keyed by edge and parameter)."""
+
+    def __init__(self, points, local, tol):
+        self.base = points
+        self.base_loc = local
+        self.P0 = points.shape[0]
+        self.new: list[np.ndarray] = []
+        self.new_loc: list[np.ndarray] = []
+        self.tol = tol
+        self.on_edge: dict[tuple[int, int], list[tuple[float, int]]] = {}
+        self.inside: dict[int, list[int]] = {}
+
+    def _add(self, p, q):
+        self.new.append(np.asarray(p, float))
+        self.new_loc.append(np.asarray(q, float))
+        return self.P0 + len(self.new) - 1
+
+    def xyz(self, i):
+        return self.base[i] if i < self.P0 else self.new[i - self.P0]
+
+    def lxyz(self, i):
+        return self.base_loc[i] if i < self.P0 else self.new_loc[i - self.P0]
+
+    def edge_point(self, a, b, t):
+        """The point at parameter t of edge a -> b: one id per place on the edge."""
+        lo, hi = (a, b) if a < b else (b, a)
+        if a > b:
+            t = 1.0 - t
+        pa, pb = self.xyz(lo), self.xyz(hi)
+        length = float(np.linalg.norm(pb - pa)) or 1.0
+        lst = self.on_edge.setdefault((lo, hi), [])
+        for tt, i in lst:
+            if abs(tt - t) * length <= self.tol:
+                return i
+        i = self._add(pa + t * (pb - pa), self.lxyz(lo) + t * (self.lxyz(hi) - self.lxyz(lo)))
+        lst.append((t, i))
+        return i
+
+    def free_point(self, t, tri, bary):
+        """The point inside triangle ``t`` (corners ``tri``) at barycentric ``bary``:
+        one id per place (a block's corner ends two of its faces' segments)."""
+        p = bary @ np.stack([self.xyz(int(v)) for v in tri])
+        for i in self.inside.get(t, []):
+            if np.linalg.norm(self.xyz(i) - p) <= self.tol:
+                return i
+        i = self._free(tri, bary)
+        self.inside.setdefault(t, []).append(i)
+        return i
+
+    def _free(self, tri, bary):
+        p = bary @ np.stack([self.xyz(int(v)) for v in tri])
+        q = bary @ np.stack([self.lxyz(int(v)) for v in tri])
+        return self._add(p, q)
+
+    def arrays(self):
+        if not self.new:
+            return self.base, self.base_loc
+        return np.concatenate([self.base, np.stack(self.new)]), np.concatenate([self.base_loc, np.stack(self.new_loc)])
+
+
+def _bary2(p, a, b, c):
+    m = np.array([[b[0] - a[0], c[0] - a[0]], [b[1] - a[1], c[1] - a[1]]])
+    det = m[0, 0] * m[1, 1] - m[0, 1] * m[1, 0]
+    if det == 0:
+        return None
+    r = p - a
+    v = (r[0] * m[1, 1] - m[0, 1] * r[1]) / det
+    w = (m[0, 0] * r[1] - r[0] * m[1, 0]) / det
+    return np.array([1.0 - v - w, v, w])
+
+
+def _seg_param(p, s0, s1):
+    """(parameter along s0->s1, distance) of point p's projection."""
+    d = s1 - s0
+    ll = float(d @ d)
+    u = float((p - s0) @ d) / ll if ll > 0 else 0.0
+    uc = min(max(u, 0.0), 1.0)
+    return u, float(np.linalg.norm(p - (s0 + uc * d)))
+
+
+def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.ndarray,
+                 tri_face: np.ndarray) -> ContactCut:
+    """The triangulation ``tris`` (of faces ``tri_face``, over ``points`` / ``local``, which
+    start with the scene's points) cut along the scene's contact lines (module doc).
+    Triangles that no line crosses are kept as they are; ``triangle_source`` says which
+    input triangle every output triangle lies in."""
+    tris = np.asarray(tris, np.int64)
+    tri_face = np.asarray(tri_face, np.int64)
+    diag = scene.scene_diagonal() or 1.0
+    tol = CONTACT_TOL * diag
+    fn = face_normals(scene.points, scene.face_offsets, scene.face_vertices)
+    B, sa, sb, A = _contact_pairs(scene, tris, tri_face, fn, tol)
+    hidden = np.zeros(tris.shape[0], bool)
+    src = np.arange(tris.shape[0])
+    if A.size == 0:
+        return ContactCut(points, local, tris, tri_face, hidden, src, 0, 0)
+    pts = _Points(points, local, tol)
+    # triangles of each receiving face, and their boxes
+    order = np.argsort(tri_face, kind="stable")
+    start = np.searchsorted(tri_face[order], np.arange(scene.n_faces + 1))
+    corners = points[tris]
+    t_lo = corners.min(axis=1) - tol
+    t_hi = corners.max(axis=1) + tol
+    # per triangle: interior pieces (a, b, B); per edge key: pieces along it
+    inner: dict[int, list[tuple[int, int, int]]] = {}
+    along: dict[tuple[int, int], list[int]] = {}
+    frames = {}
+    for k in range(A.size):
+        f = int(A[k])
+        if f not in frames:
+            o = scene.points[scene.face_vertices[scene.face_offsets[f]]]
+            frames[f] = (o, *_frame(fn[f]))
+        o, e1, e2 = frames[f]
+
+        def to2(i, o=o, e1=e1, e2=e2):
+            r = pts.xyz(i) - o
+            return np.array([r @ e1, r @ e2])
+
+        s0, s1 = to2(int(sa[k])), to2(int(sb[k]))
+        ft = order[start[f]:start[f + 1]]
+        p0, p1 = scene.points[int(sa[k])], scene.points[int(sb[k])]
+        ft = ft[np.all(t_lo[ft] <= np.maximum(p0, p1), axis=1) & np.all(t_hi[ft] >= np.minimum(p0, p1), axis=1)]
+        if ft.size == 0:
+            continue
+        on: list[tuple[float, int]] = []
+        # vertices of A's triangles on the segment (its own ends among them when shared)
+        verts = np.unique(np.concatenate([tris[ft].reshape(-1)] + [np.array(pts.inside.get(int(t), []), np.int64) for t in ft]))
+        for v in verts:
+            u, dist = _seg_param(to2(int(v)), s0, s1)
+            if dist <= tol and -1e-12 <= u <= 1 + 1e-12:
+                on.append((u, int(v)))
+        # the segment's ends: on a vertex (done), on an edge, inside a triangle, or off the face
+        for u_end, p2 in ((0.0, s0), (1.0, s1)):
+            if any(abs(u - u_end) * np.linalg.norm(s1 - s0) <= tol for u, _ in on):
+                continue
+            placed = False
+            for t in ft:
+                tri = tris[t]
+                c2 = [to2(int(v)) for v in tri]
+                for j in range(3):
+                    a, b = int(tri[j]), int(tri[(j + 1) % 3])
+                    te, dist = _seg_param(p2, c2[j], c2[(j + 1) % 3])
+                    if dist <= tol and 0 < te < 1:
+                        on.append((u_end, pts.edge_point(a, b, te)))
+                        placed = True
+                        break
+                if placed:
+                    break
+                w = _bary2(p2, *c2)
+                if w is not None and w.min() > 0:
+                    on.append((u_end, pts.free_point(int(t), tri, w)))
+                    placed = True
+                    break
+        # proper crossings with the triangles' edges
+        seen = set()
+        for t in ft:
+            tri = tris[t]
+            for j in range(3):
+                a, b = int(tri[j]), int(tri[(j + 1) % 3])
+                key = (min(a, b), max(a, b))
+                if key in seen:
+                    continue
+                seen.add(key)
+                pa, pb = to2(key[0]), to2(key[1])
+                d_s = s1 - s0
+                d_e = pb - pa
+                den = d_s[0] * d_e[1] - d_s[1] * d_e[0]
+                if abs(den) <= 1e-12 * np.linalg.norm(d_s) * np.linalg.norm(d_e):
+                    continue  # parallel (collinear overlaps come from the vertices on the segment)
+                r = pa - s0
+                u = (r[0] * d_e[1] - r[1] * d_e[0]) / den
+                te = (r[0] * d_s[1] - r[1] * d_s[0]) / den
+                le = np.linalg.norm(d_e)
+                ls = np.linalg.norm(d_s)
+                if te * le > tol and (1 - te) * le > tol and u * ls > tol and (1 - u) * ls > tol:
+                    on.append((u, pts.edge_point(key[0], key[1], te)))
+        on.sort()
+        ids = []
+        for _u, i in on:
+            if not ids or ids[-1] != i:
+                ids.append(i)
+        # pieces: consecutive points; each inside one triangle of A, or along an edge
+        for i, j in zip(ids[:-1], ids[1:]):
+            mid = 0.5 * (to2(i) + to2(j))
+            for t in ft:
+                tri = tris[t]
+                c2 = [to2(int(v)) for v in tri]
+                w = _bary2(mid, *c2)
+                if w is None or w.min() < -1e-9:
+                    continue
+                edge_dist = min(_seg_param(mid, c2[q], c2[(q + 1) % 3])[1] for q in range(3))
+                if edge_dist <= tol:
+                    along.setdefault((min(i, j), max(i, j)), []).append(int(B[k]))
+                else:
+                    inner.setdefault(int(t), []).append((i, j, int(B[k])))
+                    along.setdefault((min(i, j), max(i, j)), []).append(int(B[k]))
+                break
+    # re-triangulate every triangle with points on its edges or pieces inside
+    affected = set(inner)
+    if pts.on_edge:
+        ekeys = np.array(list(pts.on_edge), np.int64)
+        t_keys = np.stack(
+            [np.minimum(tris, np.roll(tris, -1, 1)), np.maximum(tris, np.roll(tris, -1, 1))], 2
+        )
+        code = t_keys[..., 0] * (1 << 32) + t_keys[..., 1]
+        ecode = ekeys[:, 0] * (1 << 32) + ekeys[:, 1]
+        affected |= set(np.nonzero(np.isin(code, ecode).any(axis=1))[0].tolist())
+    new_tris, new_face, drop = [], [], []
+    n_cut = 0
+    for t in sorted(affected):
+        sub = _retriangulate(pts, tris[t], fn[tri_face[t]], inner.get(t, []), tol)
+        if sub is None:  # the points on its edges at least, or a neighbour is not conforming
+            sub = _retriangulate(pts, tris[t], fn[tri_face[t]], [], tol)
+        if sub is None:
+            continue
+        drop.append(t)
+        new_tris.append(sub)
+        new_face.append(np.full(sub.shape[0], tri_face[t]))
+        n_cut += 1
+    keep = np.ones(tris.shape[0], bool)
+    keep[drop] = False
+    out_tris = np.concatenate([tris[keep]] + new_tris) if new_tris else tris
+    out_face = np.concatenate([tri_face[keep]] + new_face) if new_face else tri_face
+    out_src = np.concatenate([src[keep]] + [np.full(len(x), t) for t, x in zip(drop, new_tris)]) if new_tris else src
+    points, local = pts.arrays()
+    hidden = _hidden(scene, points, out_tris, out_face, fn, along, tol)
+    n_seg = int(np.unique(np.stack([sa, sb], 1), axis=0).shape[0])
+    return ContactCut(points, local, out_tris, out_face, hidden, out_src, n_seg, n_cut)
+
+
+def _retriangulate(pts, tri, n, pieces, tol):
+    """Constrained triangulation of triangle ``tri`` with the points on its edges and
+    the ``pieces`` inside it, wound like ``tri``; None when it cannot be made exact."""
+    import shapely
+
+    e1, e2 = _frame(n)
+    o = pts.xyz(int(tri[0]))
+
+    def to2(i):
+        r = pts.xyz(i) - o
+        return (float(r @ e1), float(r @ e2))
+
+    ring = []
+    for j in range(3):
+        a, b = int(tri[j]), int(tri[(j + 1) % 3])
+        ring.append(a)
+        lst = pts.on_edge.get((min(a, b), max(a, b)), [])
+        mids = sorted(lst) if a < b else sorted(((1 - tt, i) for tt, i in lst))
+        ring += [i for _tt, i in mids]
+    coord = {}
+    for i in ring + [p for pc in pieces for p in pc[:2]]:
+        coord.setdefault(to2(i), i)
+    lines = [(to2(ring[q]), to2(ring[(q + 1) % len(ring)])) for q in range(len(ring))]
+    lines += [(to2(a), to2(b)) for a, b, _B in pieces]
+    noded = shapely.union_all(shapely.MultiLineString(lines))
+    polys = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
+    area0 = abs(shapely.Polygon([to2(i) for i in ring]).area)
+    out = []
+    total = 0.0
+    for poly in polys:
+        for tr in shapely.get_parts(shapely.constrained_delaunay_triangles(poly)):
+            c = list(tr.exterior.coords)[:3]
+            ids = []
+            for xy in c:
+                i = coord.get(xy)
+                if i is None:  # a crossing of two pieces, inside the triangle
+                    w = _bary2(np.array(xy), *[np.array(to2(int(v))) for v in tri])
+                    if w is None or w.min() * 1.0 <= 0:
+                        return None
+                    i = pts._free(tri, w)
+                    coord[xy] = i
+                ids.append(i)
+            ar = (c[1][0] - c[0][0]) * (c[2][1] - c[0][1]) - (c[2][0] - c[0][0]) * (c[1][1] - c[0][1])
+            if ar < 0:
+                ids = [ids[0], ids[2], ids[1]]
+            total += abs(ar) * 0.5
+            out.append(ids)
+    if not out or abs(total - area0) > 1e-9 * max(area0, tol * tol):
+        return None
+    return np.array(out, np.int64)
+
+
+def _hidden(scene, points, tris, tri_face, fn, along, tol):
+    """Triangles under a surface standing on their face (module doc)."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    T = tris.shape[0]
+    hidden = np.zeros(T, bool)
+    if T == 0 or not along:
+        return hidden
+    a = tris
+    b = np.roll(tris, -1, axis=1)
+    lo = np.minimum(a, b).reshape(-1)
+    hi = np.maximum(a, b).reshape(-1)
+    tri_of = np.repeat(np.arange(T), 3)
+    code = lo * (1 << 32) + hi
+    akeys = np.array(list(along), np.int64)
+    acode = akeys[:, 0] * (1 << 32) + akeys[:, 1]
+    on_seg = np.isin(code, acode)
+    # evidence: which side of each segment's face a triangle with an edge on it lies
+    cen = points[tris].mean(axis=1)
+    behind = np.zeros(T, np.int64)
+    front = np.zeros(T, np.int64)
+    idx = np.nonzero(on_seg)[0]
+    amap = {int(c): along[(int(k[0]), int(k[1]))] for c, k in zip(acode, akeys)}
+    for e in idx:
+        t = tri_of[e]
+        mid = 0.5 * (points[lo[e]] + points[hi[e]])
+        for Bf in amap[int(code[e])]:
+            s = (cen[t] - mid) @ fn[Bf]
+            if scene.face_double_sided[Bf] or s > 0:
+                front[t] += 1
+            elif s < 0:
+                behind[t] += 1
+    # regions: coplanar triangles joined by edges not on a segment
+    srt = np.argsort(code, kind="stable")
+    c_s = code[srt]
+    same = np.nonzero(c_s[1:] == c_s[:-1])[0]
+    i, j = tri_of[srt[same]], tri_of[srt[same + 1]]
+    cop = np.einsum("ij,ij->i", fn[tri_face[i]], fn[tri_face[j]]) >= COPLANAR_COS
+    joined = cop & ~on_seg[srt[same]]
+    i, j = i[joined], j[joined]
+    g = coo_matrix((np.ones(i.size, np.int8), (i, j)), shape=(T, T))
+    _, label = connected_components(g, directed=False)
+    nb = np.bincount(label, weights=behind, minlength=label.max() + 1)
+    nf = np.bincount(label, weights=front, minlength=label.max() + 1)
+    hid = (nb > 0) & (nf == 0)
+    hidden = hid[label] & ~scene.face_double_sided[tri_face] & (scene.face_kind[tri_face] == FACE_KIND_SURFACE)
+    return hidden

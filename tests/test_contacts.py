@@ -1,0 +1,157 @@
+"""Contact lines (radiosity_usd/contacts.py): the receiver mesh gets edges where a block
+stands on a floor or against a wall, the part under it is hidden, and the mesh stays
+conforming with every input vertex kept.  The checks are geometric and independent of
+the cut's own bookkeeping: areas, point-on-segment tests, edge incidences."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from radiosity_usd.contacts import cut_contacts
+from radiosity_usd.meshing import build_receiver_mesh
+from radiosity_usd.scene import scene_from_polygons
+
+
+def _grid(x0, x1, y0, y1, z, n, up=True):
+    """An n x n grid of quads on z = const, facing +z (or -z)."""
+    xs, ys = np.linspace(x0, x1, n + 1), np.linspace(y0, y1, n + 1)
+    pts = np.array([[x, y, z] for y in ys for x in xs], float)
+    faces = []
+    for j in range(n):
+        for i in range(n):
+            a, b, c, d = j * (n + 1) + i, j * (n + 1) + i + 1, (j + 1) * (n + 1) + i + 1, (j + 1) * (n + 1) + i
+            faces.append([a, b, c, d] if up else [a, d, c, b])
+    return pts, faces
+
+
+def _box(lo, hi, bottom=True):
+    """An axis-aligned box, faces outward, each face with its own four points."""
+    (x0, y0, z0), (x1, y1, z1) = lo, hi
+    quads = [
+        [(x0, y0, z1), (x1, y0, z1), (x1, y1, z1), (x0, y1, z1)],  # top
+        [(x0, y0, z0), (x1, y0, z0), (x1, y0, z1), (x0, y0, z1)],  # -y
+        [(x1, y1, z0), (x0, y1, z0), (x0, y1, z1), (x1, y1, z1)],  # +y
+        [(x0, y1, z0), (x0, y0, z0), (x0, y0, z1), (x0, y1, z1)],  # -x
+        [(x1, y0, z0), (x1, y1, z0), (x1, y1, z1), (x1, y0, z1)],  # +x
+    ]
+    if bottom:
+        quads.append([(x0, y0, z0), (x0, y1, z0), (x1, y1, z0), (x1, y0, z0)])
+    return quads
+
+
+def _scene(parts):
+    pts, faces = [], []
+    for quad_pts, quad_faces in parts:
+        base = sum(len(p) for p in pts)
+        pts.append(np.asarray(quad_pts, float))
+        faces += [[base + i for i in f] for f in quad_faces]
+    return scene_from_polygons(np.concatenate(pts), faces)
+
+
+def _quads(quads):
+    pts = np.array([p for q in quads for p in q], float)
+    return pts, [[4 * k, 4 * k + 1, 4 * k + 2, 4 * k + 3] for k in range(len(quads))]
+
+
+def _areas(points, tris):
+    p = points[tris]
+    return 0.5 * np.linalg.norm(np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]), axis=1)
+
+
+def _on_segment(p, a, b, tol=1e-9):
+    d = b - a
+    t = (p - a) @ d / (d @ d)
+    return (t > tol) & (t < 1 - tol) & (np.linalg.norm(a + t[:, None] * d - p, axis=1) < tol)
+
+
+def _check_conforming(points, tris, faces_of, face_set):
+    """No point lies inside an edge of a triangle of ``face_set`` (no T-junction), and
+    every edge inside that set of faces is shared by exactly two of its triangles."""
+    sel = np.isin(faces_of, face_set)
+    t = tris[sel]
+    used = np.unique(t)
+    for a, b in ((0, 1), (1, 2), (2, 0)):
+        for k in range(t.shape[0]):
+            pa, pb = points[t[k, a]], points[t[k, b]]
+            hit = _on_segment(points[used], pa, pb)
+            assert not hit.any(), f"a point lies inside edge {t[k, a]}-{t[k, b]}"
+    e = np.sort(np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]]), axis=1)
+    _, count = np.unique(e, axis=0, return_counts=True)
+    assert count.max() <= 2
+
+
+@pytest.mark.parametrize("n", [1, 4, 7])
+@pytest.mark.parametrize("bottom", [True, False])
+def test_block_on_floor_cuts_its_footprint(n, bottom):
+    """A 0.8 x 0.6 block on a 3 x 3 floor of n x n quads, placed off the grid lines."""
+    lo, hi = (1.1, 1.3, 0.0), (1.9, 1.9, 0.5)
+    scene = _scene([_grid(0, 3, 0, 3, 0.0, n), _quads(_box(lo, hi, bottom))])
+    floor = np.arange(n * n)
+    cut = cut_contacts(scene, scene.points, scene.local_points, scene.triangles, scene.triangle_face)
+    P, T, tf = cut.points, cut.triangles, cut.triangle_face
+    # the input's points are kept, with their ids, and the floor's area is unchanged
+    assert np.array_equal(P[: scene.points.shape[0]], scene.points)
+    on_floor = np.isin(tf, floor)
+    assert np.isclose(_areas(P, T[on_floor]).sum(), 9.0, rtol=1e-12)
+    floor_pts = np.unique(scene.triangles[np.isin(scene.triangle_face, floor)])
+    assert np.isin(floor_pts, np.unique(T[on_floor])).all()
+    # the footprint is a union of floor triangles: every floor triangle is inside or outside
+    c = P[T[on_floor]].mean(axis=1)
+    inside = (c[:, 0] > lo[0]) & (c[:, 0] < hi[0]) & (c[:, 1] > lo[1]) & (c[:, 1] < hi[1])
+    a = _areas(P, T[on_floor])
+    assert np.isclose(a[inside].sum(), 0.8 * 0.6, rtol=1e-9)
+    for k in np.nonzero(on_floor)[0]:
+        q = P[T[k]]
+        strictly = (q[:, 0] > lo[0] + 1e-9) & (q[:, 0] < hi[0] - 1e-9) & (q[:, 1] > lo[1] + 1e-9) & (q[:, 1] < hi[1] - 1e-9)
+        outside = (q[:, 0] < lo[0] - 1e-9) | (q[:, 0] > hi[0] + 1e-9) | (q[:, 1] < lo[1] - 1e-9) | (q[:, 1] > hi[1] + 1e-9)
+        assert not (strictly.any() and outside.any()), "a floor triangle straddles the footprint"
+    # hidden exactly under the block
+    assert np.array_equal(cut.triangle_hidden[on_floor], inside)
+    assert not cut.triangle_hidden[~on_floor].any() or bottom is False
+    _check_conforming(P, T, tf, floor)
+
+
+def test_block_against_a_wall_hides_the_wall_behind_it():
+    """A block standing on the floor, its back face flush with a wall: both get cut."""
+    floor = _grid(0, 3, 0, 3, 0.0, 3)
+    wall = ([(0, 3, 0), (3, 3, 0), (3, 3, 2), (0, 3, 2)], [[0, 1, 2, 3]])  # faces -y
+    lo, hi = (1.1, 2.5, 0.0), (1.9, 3.0, 0.5)
+    scene = _scene([floor, wall, _quads(_box(lo, hi))])
+    cut = cut_contacts(scene, scene.points, scene.local_points, scene.triangles, scene.triangle_face)
+    P, T, tf = cut.points, cut.triangles, cut.triangle_face
+    a = _areas(P, T)
+    w = tf == 9
+    assert np.isclose(a[w].sum(), 6.0, rtol=1e-12)
+    assert np.isclose(a[w & cut.triangle_hidden].sum(), 0.8 * 0.5, rtol=1e-9)
+    f = tf < 9
+    assert np.isclose(a[f & cut.triangle_hidden].sum(), 0.8 * 0.5, rtol=1e-9)
+    _check_conforming(P, T, tf, np.arange(9))
+
+
+def test_standing_on_the_back_or_across_nothing_cuts_nothing():
+    """A block under the floor (behind it) and a floor without contacts stay as they were."""
+    scene = _scene([_grid(0, 3, 0, 3, 0.0, 2), _quads(_box((1.1, 1.3, -0.5), (1.9, 1.9, 0.0)))])
+    cut = cut_contacts(scene, scene.points, scene.local_points, scene.triangles, scene.triangle_face)
+    on_floor = cut.triangle_face < 4
+    assert np.array_equal(cut.triangles[on_floor], scene.triangles[scene.triangle_face < 4])
+    assert not cut.triangle_hidden.any()
+
+
+def test_the_mesh_splits_vertices_on_the_line_and_the_hidden_part_reflects_nothing():
+    scene = _scene([_grid(0, 3, 0, 3, 0.0, 1), _quads(_box((1.1, 1.3, 0.0), (1.9, 1.9, 0.5)))])
+    mesh = build_receiver_mesh(scene, 0.25)
+    hid = mesh.element_hidden
+    assert hid.any() and mesh.element_face[hid].max() == 0
+    hv = np.unique(mesh.element_vertices[hid])
+    lv = np.unique(mesh.element_vertices[~hid & (mesh.element_face == 0)])
+    assert np.intersect1d(hv, lv).size == 0
+    # the two copies of a point on the line sit at the same place (crack-free)
+    pos_h = mesh.ref_points[mesh.vertex_point[hv]]
+    pos_l = mesh.ref_points[mesh.vertex_point[lv]]
+    d = np.linalg.norm(pos_h[:, None] - pos_l[None], axis=2).min(axis=1)
+    assert (d == 0).sum() >= 4
+    assert np.all(mesh.vertex_reflectance[hv] == 0) and np.all(mesh.vertex_reflectance[lv] > 0)
+    # the lit copy is sampled outside the footprint, the hidden one inside
+    s = mesh.vertex_sample[lv[np.isin(mesh.vertex_point[lv], mesh.vertex_point[hv])]]
+    assert np.all((s[:, 0] < 1.1) | (s[:, 0] > 1.9) | (s[:, 1] < 1.3) | (s[:, 1] > 1.9))
