@@ -108,16 +108,21 @@ def stored_vertices(mesh, points, faces) -> np.ndarray:
     (``sample_positions``), so the match is by distance (at most 1e-4 of the scene).
     Vertices of the hidden part of a face (under a block, ``ReceiverMesh.element_hidden``)
     are candidates only when no lit one is that near (a point under a block): a stored
-    point on a contact line is the lit side's."""
+    point on a contact line is the lit side's, found on a coplanar face beside it when its
+    own face is now under the block."""
     scale = float(np.ptp(mesh.vertex_sample, axis=0).max()) or 1.0
     out = np.empty(len(points), np.int64)
-    lit = np.ones(mesh.n_vertices, bool)
-    if getattr(mesh, "element_hidden", None) is not None and mesh.element_hidden.any():
-        lit[np.unique(mesh.element_vertices[mesh.element_hidden])] = False
+    hidden = getattr(mesh, "vertex_hidden", None)
+    hidden = np.zeros(mesh.n_vertices, bool) if hidden is None else hidden
+    lit = ~hidden
     for i, (q, f) in enumerate(zip(points, faces)):
-        face = (mesh.vertex_face == f) & mesh.vertex_receiver
+        face = (mesh.vertex_face == f) & (mesh.vertex_receiver | hidden)
+        # a point on a contact line was a vertex of the face that is now under the block;
+        # its lit copy is a vertex of a coplanar neighbour (same normal) of the same mesh
+        n_f = mesh.vertex_normal[np.nonzero(face)[0][0]] if face.any() else np.zeros(3)
+        beside = (mesh.vertex_normal @ n_f > 1 - 1e-9) & lit & mesh.vertex_receiver
         j, d = -1, np.inf
-        for on in (np.nonzero(face & lit)[0], np.nonzero(face)[0]):  # lit first, then any
+        for on in (np.nonzero(face & lit)[0], np.nonzero(beside)[0], np.nonzero(face)[0]):
             if on.size:
                 dist = np.linalg.norm(mesh.vertex_sample[on] - q, axis=1)
                 k = int(np.argmin(dist))

@@ -52,7 +52,9 @@ def mesh_bakes(scene: Scene, solution: Solution, exposure: float = 1.0) -> list:
     mesh = solution.mesh
     radiance = solution.radiance
     v_mesh = scene.face_mesh[mesh.vertex_face]
-    v_mesh = np.where(mesh.vertex_receiver, v_mesh, -1)
+    # every surface vertex is written, the hidden ones (under a block, black) too
+    written = mesh.vertex_receiver if mesh.vertex_hidden is None else mesh.vertex_receiver | mesh.vertex_hidden
+    v_mesh = np.where(written, v_mesh, -1)
     e_mesh = scene.face_mesh[mesh.element_face]
     v_order = np.argsort(v_mesh, kind="stable")
     e_order = np.argsort(e_mesh, kind="stable")

@@ -39,6 +39,7 @@ are exact under the prim's affine transform.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -88,8 +89,15 @@ def _face_edges(scene: Scene):
     return face, fv, fv[nxt]
 
 
+def _none():
+    z = np.zeros(0, np.int64)
+    return z, np.zeros((0, 3)), np.zeros((0, 3)), z
+
+
 def _contact_pairs(scene, tris, tri_face, fn, tol):
-    """(edge face B, a, b, receiving face A) for every contact segment (a, b) of B on A."""
+    """(face B, end p0, end p1, receiving face A) of every contact segment: an edge of B
+    lying in A's plane with B in front of A, or the section of B where it passes through
+    A's plane (and of A through B's)."""
     P = scene.points
     eface, ea, eb = _face_edges(scene)
     kinds = scene.face_kind
@@ -97,7 +105,7 @@ def _contact_pairs(scene, tris, tri_face, fn, tol):
     eface, ea, eb = eface[keep], ea[keep], eb[keep]
     recv_faces = np.unique(tri_face[kinds[tri_face] == FACE_KIND_SURFACE])
     if eface.size == 0 or recv_faces.size == 0:
-        return (np.zeros(0, np.int64),) * 4
+        return _none()
     # candidates by distance: samples along every edge against each receiving face's sphere
     from scipy.spatial import cKDTree
 
@@ -122,7 +130,7 @@ def _contact_pairs(scene, tris, tri_face, fn, tol):
     hits = tree.query_ball_point(centre, radius + 0.5 * step * 1.01 + tol)
     counts = np.array([len(h) for h in hits], np.int64)
     if counts.sum() == 0:
-        return (np.zeros(0, np.int64),) * 4
+        return _none()
     A = np.repeat(recv_faces, counts)
     E = edge_of[np.concatenate([np.asarray(h, np.int64) for h in hits if len(h)])]
     pair = np.unique(np.stack([A, E], 1), axis=0)
@@ -132,15 +140,63 @@ def _contact_pairs(scene, tris, tri_face, fn, tol):
     d = np.einsum("ij,ij->i", n, P[fv[off[A]]])
     da = np.einsum("ij,ij->i", n, P[ea[E]]) - d
     db = np.einsum("ij,ij->i", n, P[eb[E]]) - d
+    cross = ((da > tol) & (db < -tol)) | ((da < -tol) & (db > tol))
+    cross &= (B != A) & (kinds[A] == FACE_KIND_SURFACE)
     ok = (np.abs(da) < tol) & (np.abs(db) < tol) & (B != A)
     ok &= np.abs(np.einsum("ij,ij->i", fn[B], n)) < COPLANAR_COS
+    cA, cB = A[cross], B[cross]
     A, E, B, n, d = A[ok], E[ok], B[ok], n[ok], d[ok]
     # B stands on A's front (either side of a double-sided A)
     front = np.zeros(A.size, bool)
     for i in range(A.size):
         h = P[fv[off[B[i]]:off[B[i] + 1]]] @ n[i] - d[i]
         front[i] = h.max() > tol or (scene.face_double_sided[A[i]] and h.min() < -tol)
-    return B[front], ea[E[front]], eb[E[front]], A[front]
+    out_B, out_A = [B[front]], [A[front]]
+    out_p0, out_p1 = [P[ea[E[front]]]], [P[eb[E[front]]]]
+    # intersections: B passes through A's plane; A gets B's section, and B (when it
+    # receives) gets A's, so that both are cut along the line where they cross
+    pairs = set()
+
+    def straddles(f, g):  # face f has vertices strictly on both sides of face g's plane
+        h = P[fv[off[f]:off[f + 1]]] @ fn[g] - float(fn[g] @ P[fv[off[g]]])
+        return h.max() > tol and h.min() < -tol
+
+    for a, b in set(zip(cA.tolist(), cB.tolist())):
+        if not straddles(a, b):  # b only touches a's plane from one side, or a ends on b's
+            continue
+        pairs.add((a, b))
+        if kinds[b] == FACE_KIND_SURFACE and kinds[a] in (FACE_KIND_SURFACE, FACE_KIND_OCCLUDER):
+            pairs.add((b, a))
+    for a, b in sorted(pairs):
+        for q0, q1 in _sections(P[fv[off[b]:off[b + 1]]], fn[a], float(fn[a] @ P[fv[off[a]]]), fn[b], tol):
+            out_A.append(np.array([a]))
+            out_B.append(np.array([b]))
+            out_p0.append(q0[None])
+            out_p1.append(q1[None])
+    return (np.concatenate(out_B), np.concatenate(out_p0), np.concatenate(out_p1), np.concatenate(out_A))
+
+
+def _sections(poly, n, d, n_poly, tol):
+    """The segments where polygon ``poly`` (its normal ``n_poly``) crosses the plane
+    n . x = d: its points on the plane, sorted along the line, paired in turn."""
+    h = poly @ n - d
+    k = poly.shape[0]
+    if not (h.max() > tol and h.min() < -tol):
+        return []
+    pts = []
+    for i in range(k):
+        j = (i + 1) % k
+        if abs(h[i]) <= tol:
+            pts.append(poly[i])
+        elif abs(h[j]) > tol and (h[i] > 0) != (h[j] > 0):
+            pts.append(poly[i] + (h[i] / (h[i] - h[j])) * (poly[j] - poly[i]))
+    if len(pts) < 2:
+        return []
+    u = np.cross(n, n_poly)
+    pts = np.array(pts)
+    pts = pts[np.argsort(pts @ u, kind="stable")]
+    return [(pts[i], pts[i + 1]) for i in range(0, len(pts) - 1, 2)
+            if np.linalg.norm(pts[i + 1] - pts[i]) > tol]
 
 
 class _Points:
@@ -216,12 +272,13 @@ def _bary2(p, a, b, c):
 
 
 def _seg_param(p, s0, s1):
-    """(parameter along s0->s1, distance) of point p's projection."""
-    d = s1 - s0
-    ll = float(d @ d)
-    u = float((p - s0) @ d) / ll if ll > 0 else 0.0
+    """(parameter along s0->s1, distance) of 2D point p's projection."""
+    dx, dy = float(s1[0] - s0[0]), float(s1[1] - s0[1])
+    rx, ry = float(p[0] - s0[0]), float(p[1] - s0[1])
+    ll = dx * dx + dy * dy
+    u = (rx * dx + ry * dy) / ll if ll > 0 else 0.0
     uc = min(max(u, 0.0), 1.0)
-    return u, float(np.linalg.norm(p - (s0 + uc * d)))
+    return u, math.hypot(rx - uc * dx, ry - uc * dy)
 
 
 def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.ndarray,
@@ -258,16 +315,26 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
             frames[f] = (o, *_frame(fn[f]))
         o, e1, e2 = frames[f]
 
-        def to2(i, o=o, e1=e1, e2=e2):
-            r = pts.xyz(i) - o
+        cache: dict[int, np.ndarray] = {}
+
+        def to2(i, o=o, e1=e1, e2=e2, cache=cache):
+            c = cache.get(i)
+            if c is None:
+                r = pts.xyz(i) - o
+                c = cache[i] = np.array([r @ e1, r @ e2])
+            return c
+
+        def to2c(x, o=o, e1=e1, e2=e2):
+            r = x - o
             return np.array([r @ e1, r @ e2])
 
-        s0, s1 = to2(int(sa[k])), to2(int(sb[k]))
+        s0, s1 = to2c(sa[k]), to2c(sb[k])
         ft = order[start[f]:start[f + 1]]
-        p0, p1 = scene.points[int(sa[k])], scene.points[int(sb[k])]
+        p0, p1 = sa[k], sb[k]
         ft = ft[np.all(t_lo[ft] <= np.maximum(p0, p1), axis=1) & np.all(t_hi[ft] >= np.minimum(p0, p1), axis=1)]
         if ft.size == 0:
             continue
+        corner2 = {int(t): [to2(int(v)) for v in tris[t]] for t in ft}
         on: list[tuple[float, int]] = []
         # vertices of A's triangles on the segment (its own ends among them when shared)
         verts = np.unique(np.concatenate([tris[ft].reshape(-1)] + [np.array(pts.inside.get(int(t), []), np.int64) for t in ft]))
@@ -282,7 +349,7 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
             placed = False
             for t in ft:
                 tri = tris[t]
-                c2 = [to2(int(v)) for v in tri]
+                c2 = corner2[int(t)]
                 for j in range(3):
                     a, b = int(tri[j]), int(tri[(j + 1) % 3])
                     te, dist = _seg_param(p2, c2[j], c2[(j + 1) % 3])
@@ -330,7 +397,7 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
             mid = 0.5 * (to2(i) + to2(j))
             for t in ft:
                 tri = tris[t]
-                c2 = [to2(int(v)) for v in tri]
+                c2 = corner2[int(t)]
                 w = _bary2(mid, *c2)
                 if w is None or w.min() < -1e-9:
                     continue
@@ -370,7 +437,7 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
     out_src = np.concatenate([src[keep]] + [np.full(len(x), t) for t, x in zip(drop, new_tris)]) if new_tris else src
     points, local = pts.arrays()
     hidden = _hidden(scene, points, out_tris, out_face, fn, along, tol)
-    n_seg = int(np.unique(np.stack([sa, sb], 1), axis=0).shape[0])
+    n_seg = int(np.unique(np.concatenate([sa, sb], axis=1), axis=0).shape[0])
     return ContactCut(points, local, out_tris, out_face, hidden, out_src, n_seg, n_cut)
 
 

@@ -63,7 +63,7 @@ class ReceiverMesh:
     vertex_normal: np.ndarray  # (V, 3) unit
     vertex_reflectance: np.ndarray  # (V, 3)
     vertex_emission: np.ndarray  # (V, 3) W m^-2
-    vertex_receiver: np.ndarray  # (V,) bool
+    vertex_receiver: np.ndarray  # (V,) bool: takes light (a surface's, not under a block)
     vertex_face: np.ndarray  # (V,) int32 a face the vertex lies on
     vertex_side: np.ndarray  # (V,) int8, 0 front, 1 back of a double-sided face
     # elements (tree leaves, in pre-order)
@@ -93,6 +93,7 @@ class ReceiverMesh:
     patch_roots: list  # per patch, int32 array of root nodes
     element_raw: np.ndarray | None = None  # (E,) int64 forest node of each element (see Forest)
     element_hidden: np.ndarray | None = None  # (E,) bool: under a surface standing on the face (contacts)
+    vertex_hidden: np.ndarray | None = None  # (V,) bool: a vertex of hidden elements (written, not lit)
 
     @property
     def n_vertices(self) -> int:
@@ -693,7 +694,7 @@ def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> R
         vertex_normal=np.ascontiguousarray(vertex_normal),
         vertex_reflectance=np.ascontiguousarray(vertex_reflectance),
         vertex_emission=np.ascontiguousarray(vertex_emission),
-        vertex_receiver=scene.face_kind[vertex_face] == FACE_KIND_SURFACE,
+        vertex_receiver=(scene.face_kind[vertex_face] == FACE_KIND_SURFACE) & ~vertex_hidden,
         vertex_face=vertex_face.astype(np.int32),
         vertex_side=vertex_side,
         element_vertices=element_vertices,
@@ -720,6 +721,7 @@ def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> R
         patch_roots=[_roots_in_range(int(s), int(e), subtree) for s, e in zip(p_ns, p_ne)],
         element_raw=node_raw[leaf_nodes].astype(np.int64),
         element_hidden=elem_hidden,
+        vertex_hidden=vertex_hidden,
     )
 
 

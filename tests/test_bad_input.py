@@ -248,8 +248,9 @@ def test_no_light_leaks_under_a_box_standing_on_or_sunk_into_the_floor(tmp_path,
     result = assert_good_bake(src, tmp_path / "o.usda", max_edge=0.05)
     m, sc = result.solution.mesh, result.scene
     p = m.ref_points[m.vertex_point]
-    on_floor = m.vertex_receiver & (sc.face_mesh[m.vertex_face] == 0)
+    on_floor = (m.vertex_receiver | m.vertex_hidden) & (sc.face_mesh[m.vertex_face] == 0)
     under = on_floor & (np.abs(p[:, 0] - 0.5) < 0.18) & (np.abs(p[:, 1] - 0.5) < 0.18)
+    assert np.all(m.vertex_hidden[under])  # the contact lines hide the footprint (contacts.py)
     beside = on_floor & (np.abs(p[:, 0] - 0.5) > 0.25) & (np.abs(p[:, 0] - 0.5) < 0.4) & (np.abs(p[:, 1] - 0.5) < 0.18)
     assert under.sum() > 10 and beside.sum() > 10
     assert np.all(result.solution.radiosity[under] == 0)

@@ -155,3 +155,38 @@ def test_the_mesh_splits_vertices_on_the_line_and_the_hidden_part_reflects_nothi
     # the lit copy is sampled outside the footprint, the hidden one inside
     s = mesh.vertex_sample[lv[np.isin(mesh.vertex_point[lv], mesh.vertex_point[hv])]]
     assert np.all((s[:, 0] < 1.1) | (s[:, 0] > 1.9) | (s[:, 1] < 1.3) | (s[:, 1] > 1.9))
+
+
+@pytest.mark.parametrize("n", [1, 5])
+def test_a_leg_through_the_floor_cuts_both_along_the_intersection(n):
+    """A 0.3 x 0.2 leg from 0.2 m under a floor of n x n quads to 0.5 m above it: the floor
+    is hidden inside the leg, the leg below the floor, and both are cut along the line."""
+    lo, hi = (1.15, 1.35, -0.2), (1.45, 1.55, 0.5)
+    scene = _scene([_grid(0, 3, 0, 3, 0.0, n), _quads(_box(lo, hi, bottom=False))])
+    cut = cut_contacts(scene, scene.points, scene.local_points, scene.triangles, scene.triangle_face)
+    P, T, tf = cut.points, cut.triangles, cut.triangle_face
+    a = _areas(P, T)
+    floor = tf < n * n
+    assert np.isclose(a[floor].sum(), 9.0, rtol=1e-12)
+    assert np.isclose(a[floor & cut.triangle_hidden].sum(), 0.3 * 0.2, rtol=1e-9)
+    sides = (tf > n * n) & (tf <= n * n + 4)  # the leg's four sides (its top is n * n)
+    assert np.isclose(a[sides].sum(), 2 * (0.3 + 0.2) * 0.7, rtol=1e-12)
+    assert np.isclose(a[sides & cut.triangle_hidden].sum(), 2 * (0.3 + 0.2) * 0.2, rtol=1e-9)
+    below = P[T[sides]].mean(axis=1)[:, 2] < 0
+    assert np.array_equal(cut.triangle_hidden[sides], below)
+    _check_conforming(P, T, tf, np.arange(n * n))
+    _check_conforming(P, T, tf, np.arange(n * n + 1, n * n + 5))
+
+
+def test_a_wall_through_the_ceiling_hides_the_parts_outside_the_room():
+    """A wall (facing +x) standing at x = 0.5 in a 3 m room reaches 0.3 m above the
+    ceiling, which reaches 0.5 m past the wall: each is hidden beyond the other."""
+    ceiling = _grid(0, 3, 0, 3, 2.0, 3, up=False)
+    wall = ([(0.5, 3, 0), (0.5, 0, 0), (0.5, 0, 2.3), (0.5, 3, 2.3)], [[0, 3, 2, 1]])
+    scene = _scene([ceiling, wall])
+    cut = cut_contacts(scene, scene.points, scene.local_points, scene.triangles, scene.triangle_face)
+    P, T, tf = cut.points, cut.triangles, cut.triangle_face
+    a = _areas(P, T)
+    assert np.isclose(a[(tf < 9) & cut.triangle_hidden].sum(), 0.5 * 3, rtol=1e-9)
+    assert np.isclose(a[(tf == 9) & cut.triangle_hidden].sum(), 0.3 * 3, rtol=1e-9)
+    _check_conforming(P, T, tf, np.arange(9))

@@ -27,11 +27,11 @@ from radiosity_usd.solve import solve  # noqa: E402
 
 STORE = accuracy.STORE
 
-#: (mean, p95) relative error of the default bake (docs/accuracy.md; box 3.9 %, 14.2 %;
-#: Cornell 3.2 %, 15.5 %; furniture room 7.5 %, 29 %; when the values were stored, before
-#: the near field followed the radiosity's variation: 7.5 %, 37 %; 4.9 %, 26 %; 9.0 %, 30 %),
-#: plus 15 % and a little for noise
-BOUNDS = {"box_on_floor": (0.045, 0.165), "cornell_premeshed": (0.037, 0.18), "furniture_room": (0.086, 0.335)}
+#: (mean, p95) relative error of the default bake (docs/accuracy.md; box 3.5 %, 14.4 %;
+#: Cornell 2.0 %, 8.8 %; furniture room 3.1 %, 9.1 %, since the contact lines; 3.9 %, 14.2 %;
+#: 3.2 %, 15.5 %; 7.5 %, 29 % before them; 7.5 %, 37 %; 4.9 %, 26 %; 9.0 %, 30 % when the
+#: values were stored), plus 15 % and a little for noise
+BOUNDS = {"box_on_floor": (0.041, 0.166), "cornell_premeshed": (0.024, 0.102), "furniture_room": (0.036, 0.105)}
 
 pytestmark = pytest.mark.slow
 

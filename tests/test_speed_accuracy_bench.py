@@ -12,6 +12,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
+import accuracy  # noqa: E402
 import speed_accuracy  # noqa: E402
 
 from radiosity_usd.settings import Settings  # noqa: E402
@@ -34,6 +35,11 @@ def test_the_cornell_reference_is_radiance_at_the_input_vertices_of_every_mesh()
         ref = reference(sol)
         ok = np.isfinite(ref[:, 0])
         assert ok.sum() == len(stored["points"]) == 400
-        # the same values, at vertices of the faces they were computed on
+        # the same values, at vertices where they were computed: on the same face, or (a
+        # point on a contact line, whose face is now under a block) on a coplanar one
         assert np.array_equal(np.sort(ref[ok, 1]), np.sort(stored["radiosity"][:, 1]))
-        assert set(sol.mesh.vertex_face[ok]) == set(stored["faces"].tolist())
+        v = accuracy.stored_vertices(sol.mesh, stored["points"], stored["faces"])
+        assert np.all(np.linalg.norm(sol.mesh.vertex_sample[v] - stored["points"], axis=1) <= 1e-4)
+        assert np.all(np.einsum("ij,ij->i", sol.mesh.vertex_normal[v], stored["normals"]) > 1 - 1e-9)
+        same_face = sol.mesh.vertex_face[v] == stored["faces"]
+        assert same_face.mean() > 0.98 and not sol.mesh.vertex_hidden[v[~same_face]].any()
