@@ -40,9 +40,11 @@ pytestmark = pytest.mark.slow
 def test_the_default_bake_is_no_worse_than_when_the_reference_was_stored(name, tmp_path):
     ref = np.load(STORE / f"{name}.npz")
     sol = solve(read_stage(accuracy.scene_file(name, tmp_path)), Settings())
-    index = {tuple(p): i for i, p in enumerate(sol.mesh.vertex_sample)}
-    v = np.array([index[tuple(p)] for p in ref["points"]])  # the same points: meshing is deterministic
-    assert np.array_equal(sol.mesh.vertex_face[v], ref["faces"])
+    # the same points: where the reference was computed, or (a point on a contact line, cut
+    # since) its lit copy a hair beside it (accuracy.stored_vertices)
+    v = accuracy.stored_vertices(sol.mesh, ref["points"], ref["faces"])
+    assert np.all(np.linalg.norm(sol.mesh.vertex_sample[v] - ref["points"], axis=1) <= 1e-4 * 16)
+    assert np.mean(sol.mesh.vertex_face[v] == ref["faces"]) > 0.98
     lit, rel = accuracy.errors(sol.radiosity[v], ref["radiosity"], 0.05)
     lr = ref["radiosity"] @ LUMINANCE
     spread = (ref["standard_error"] @ LUMINANCE)[lit] / lr[lit]
