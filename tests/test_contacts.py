@@ -190,3 +190,32 @@ def test_a_wall_through_the_ceiling_hides_the_parts_outside_the_room():
     assert np.isclose(a[(tf < 9) & cut.triangle_hidden].sum(), 0.5 * 3, rtol=1e-9)
     assert np.isclose(a[(tf == 9) & cut.triangle_hidden].sum(), 0.3 * 3, rtol=1e-9)
     _check_conforming(P, T, tf, np.arange(9))
+
+
+@pytest.mark.parametrize("method", ["hybrid", "hemicube", "wallace"])
+def test_every_method_hides_the_footprint_and_says_so(method):
+    """The cut is part of the mesh, so every method bakes the hidden part black and the
+    solution's stats (recorded in the output) count it; nothing is hidden without contact."""
+    from radiosity_usd.settings import Settings
+    from radiosity_usd.solve import solve
+
+    light = ([(1.0, 1.0, 2.0), (1.0, 2.0, 2.0), (2.0, 2.0, 2.0), (2.0, 1.0, 2.0)], [[0, 1, 2, 3]])
+    for z0, expect in ((0.0, True), (0.1, False)):  # standing on the floor, or floating
+        parts = [_grid(0, 3, 0, 3, 0.0, 2), light, _quads(_box((1.1, 1.3, z0), (1.9, 1.9, z0 + 0.5)))]
+        pts = np.concatenate([np.asarray(p[0], float) for p in parts])
+        faces, base = [], 0
+        for p in parts:
+            faces += [[base + i for i in f] for f in p[1]]
+            base += len(p[0])
+        emission = np.zeros((len(faces), 3))
+        emission[4] = 10.0
+        scene = scene_from_polygons(pts, faces, emission=emission)
+        sol = solve(scene, Settings(method=method, max_edge=0.3, tolerance=0.05))
+        m = sol.mesh
+        assert (sol.stats["hidden_elements"] > 0) == expect
+        assert sol.stats["hidden_elements"] == int(m.element_hidden.sum())
+        if expect:
+            hv = m.vertex_hidden
+            floor_lit = ~hv & (m.vertex_face < 4)
+            assert hv.any() and np.all(sol.radiosity[hv] == 0)
+            assert np.mean(sol.radiosity[floor_lit, 0] > 0) > 0.9

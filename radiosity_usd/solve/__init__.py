@@ -32,7 +32,11 @@ def solve(scene, settings: Settings | None = None, *, progress=None, observer=No
         run = solve_two_level
     else:
         run = solve_uniform
-    return run(scene, settings, progress=progress, observer=observer)
+    solution = run(scene, settings, progress=progress, observer=observer)
+    # the output records what the contact lines did (radiosity_usd/contacts.py)
+    hidden = solution.mesh.element_hidden
+    solution.stats["hidden_elements"] = 0 if hidden is None else int(hidden.sum())
+    return solution
 
 
 __all__ = ["Settings", "Solution", "solve"]
