@@ -65,8 +65,6 @@ class ContactCut:
     triangle_face: np.ndarray  # (T',) int64
     triangle_hidden: np.ndarray  # (T',) bool: under a surface standing on the face
     triangle_source: np.ndarray  # (T',) int64 the input triangle each lies in
-    n_segments: int  # contact segments found
-    n_cut: int  # input triangles re-triangulated
 
 
 def _frame(n):
@@ -89,12 +87,18 @@ def _face_edges(scene: Scene):
     return face, fv, fv[nxt]
 
 
+def _edge_codes(tris):
+    """(T, 3) int64 key of every triangle edge, the same for both of its triangles."""
+    b = np.roll(tris, -1, axis=1)
+    return np.minimum(tris, b) * (1 << 32) + np.maximum(tris, b)
+
+
 def _none():
     z = np.zeros(0, np.int64)
     return z, np.zeros((0, 3)), np.zeros((0, 3)), z
 
 
-def _contact_pairs(scene, tris, tri_face, fn, tol):
+def _contact_pairs(scene, tri_face, fn, tol):
     """(face B, end p0, end p1, receiving face A) of every contact segment: an edge of B
     lying in A's plane with B in front of A, or the section of B where it passes through
     A's plane (and of A through B's)."""
@@ -141,7 +145,7 @@ def _contact_pairs(scene, tris, tri_face, fn, tol):
     da = np.einsum("ij,ij->i", n, P[ea[E]]) - d
     db = np.einsum("ij,ij->i", n, P[eb[E]]) - d
     cross = ((da > tol) & (db < -tol)) | ((da < -tol) & (db > tol))
-    cross &= (B != A) & (kinds[A] == FACE_KIND_SURFACE)
+    cross &= B != A
     ok = (np.abs(da) < tol) & (np.abs(db) < tol) & (B != A)
     ok &= np.abs(np.einsum("ij,ij->i", fn[B], n)) < COPLANAR_COS
     cA, cB = A[cross], B[cross]
@@ -245,14 +249,14 @@ class _Points:
         for i in self.inside.get(t, []):
             if np.linalg.norm(self.xyz(i) - p) <= self.tol:
                 return i
-        i = self._free(tri, bary)
+        i = self._add(p, bary @ np.stack([self.lxyz(int(v)) for v in tri]))
         self.inside.setdefault(t, []).append(i)
         return i
 
-    def _free(self, tri, bary):
-        p = bary @ np.stack([self.xyz(int(v)) for v in tri])
-        q = bary @ np.stack([self.lxyz(int(v)) for v in tri])
-        return self._add(p, q)
+    def crossing_point(self, tri, bary):
+        """A new point inside triangle ``tri`` where two pieces cross (made once)."""
+        return self._add(bary @ np.stack([self.xyz(int(v)) for v in tri]),
+                         bary @ np.stack([self.lxyz(int(v)) for v in tri]))
 
     def arrays(self):
         if not self.new:
@@ -292,11 +296,10 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
     diag = scene.scene_diagonal() or 1.0
     tol = CONTACT_TOL * diag
     fn = face_normals(scene.points, scene.face_offsets, scene.face_vertices)
-    B, sa, sb, A = _contact_pairs(scene, tris, tri_face, fn, tol)
-    hidden = np.zeros(tris.shape[0], bool)
+    B, sa, sb, A = _contact_pairs(scene, tri_face, fn, tol)
     src = np.arange(tris.shape[0])
     if A.size == 0:
-        return ContactCut(points, local, tris, tri_face, hidden, src, 0, 0)
+        return ContactCut(points, local, tris, tri_face, np.zeros(tris.shape[0], bool), src)
     pts = _Points(points, local, tol)
     # triangles of each receiving face, and their boxes
     order = np.argsort(tri_face, kind="stable")
@@ -412,14 +415,9 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
     affected = set(inner)
     if pts.on_edge:
         ekeys = np.array(list(pts.on_edge), np.int64)
-        t_keys = np.stack(
-            [np.minimum(tris, np.roll(tris, -1, 1)), np.maximum(tris, np.roll(tris, -1, 1))], 2
-        )
-        code = t_keys[..., 0] * (1 << 32) + t_keys[..., 1]
         ecode = ekeys[:, 0] * (1 << 32) + ekeys[:, 1]
-        affected |= set(np.nonzero(np.isin(code, ecode).any(axis=1))[0].tolist())
+        affected |= set(np.nonzero(np.isin(_edge_codes(tris), ecode).any(axis=1))[0].tolist())
     new_tris, new_face, drop = [], [], []
-    n_cut = 0
     for t in sorted(affected):
         sub = _retriangulate(pts, tris[t], fn[tri_face[t]], inner.get(t, []), tol)
         if sub is None:  # the points on its edges at least, or a neighbour is not conforming
@@ -429,16 +427,14 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
         drop.append(t)
         new_tris.append(sub)
         new_face.append(np.full(sub.shape[0], tri_face[t]))
-        n_cut += 1
     keep = np.ones(tris.shape[0], bool)
     keep[drop] = False
     out_tris = np.concatenate([tris[keep]] + new_tris) if new_tris else tris
     out_face = np.concatenate([tri_face[keep]] + new_face) if new_face else tri_face
     out_src = np.concatenate([src[keep]] + [np.full(len(x), t) for t, x in zip(drop, new_tris)]) if new_tris else src
     points, local = pts.arrays()
-    hidden = _hidden(scene, points, out_tris, out_face, fn, along, tol)
-    n_seg = int(np.unique(np.concatenate([sa, sb], axis=1), axis=0).shape[0])
-    return ContactCut(points, local, out_tris, out_face, hidden, out_src, n_seg, n_cut)
+    hidden = _hidden(scene, points, out_tris, out_face, fn, along)
+    return ContactCut(points, local, out_tris, out_face, hidden, out_src)
 
 
 def _retriangulate(pts, tri, n, pieces, tol):
@@ -478,9 +474,9 @@ def _retriangulate(pts, tri, n, pieces, tol):
                 i = coord.get(xy)
                 if i is None:  # a crossing of two pieces, inside the triangle
                     w = _bary2(np.array(xy), *[np.array(to2(int(v))) for v in tri])
-                    if w is None or w.min() * 1.0 <= 0:
+                    if w is None or w.min() <= 0:
                         return None
-                    i = pts._free(tri, w)
+                    i = pts.crossing_point(tri, w)
                     coord[xy] = i
                 ids.append(i)
             ar = (c[1][0] - c[0][0]) * (c[2][1] - c[0][1]) - (c[2][0] - c[0][0]) * (c[1][1] - c[0][1])
@@ -493,21 +489,17 @@ def _retriangulate(pts, tri, n, pieces, tol):
     return np.array(out, np.int64)
 
 
-def _hidden(scene, points, tris, tri_face, fn, along, tol):
+def _hidden(scene, points, tris, tri_face, fn, along):
     """Triangles under a surface standing on their face (module doc)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     T = tris.shape[0]
-    hidden = np.zeros(T, bool)
     if T == 0 or not along:
-        return hidden
-    a = tris
-    b = np.roll(tris, -1, axis=1)
-    lo = np.minimum(a, b).reshape(-1)
-    hi = np.maximum(a, b).reshape(-1)
+        return np.zeros(T, bool)
+    code = _edge_codes(tris).reshape(-1)
+    lo, hi = code >> 32, code & 0xFFFFFFFF
     tri_of = np.repeat(np.arange(T), 3)
-    code = lo * (1 << 32) + hi
     akeys = np.array(list(along), np.int64)
     acode = akeys[:, 0] * (1 << 32) + akeys[:, 1]
     on_seg = np.isin(code, acode)
@@ -539,5 +531,4 @@ def _hidden(scene, points, tris, tri_face, fn, along, tol):
     nb = np.bincount(label, weights=behind, minlength=label.max() + 1)
     nf = np.bincount(label, weights=front, minlength=label.max() + 1)
     hid = (nb > 0) & (nf == 0)
-    hidden = hid[label] & ~scene.face_double_sided[tri_face] & (scene.face_kind[tri_face] == FACE_KIND_SURFACE)
-    return hidden
+    return hid[label] & ~scene.face_double_sided[tri_face] & (scene.face_kind[tri_face] == FACE_KIND_SURFACE)

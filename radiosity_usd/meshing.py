@@ -262,10 +262,10 @@ class Forest:
         b = self.cur[rows, (lmax + 1) % 3]
         return top, a, b
 
-    def apply_cut(self, cut) -> int:
+    def apply_cut(self, cut) -> None:
         """Split the leaves that :func:`radiosity_usd.contacts.cut_contacts` cut (``cut``
         was made from ``cur`` / ``cur_face`` over ``pts``): each such leaf gets its pieces
-        as children.  Returns the number of leaves split."""
+        as children."""
         n_new = cut.points.shape[0] - self.pts.shape[0]
         if n_new < 0:
             raise SolverError("a contact cut must keep the forest's points")
@@ -287,7 +287,6 @@ class Forest:
         self.cur_face = self.cur_face[src]
         self.cur_node = node
         self.hidden_nodes = np.union1d(self.hidden_nodes, node[cut.triangle_hidden])
-        return int(np.unique(src[new]).size)
 
     def refine_marked(self, need, split_at=None):
         """Split every leaf row with ``need`` at its longest edge, with conforming closure.
@@ -727,8 +726,8 @@ def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> R
 
 def _element_hidden(fo, elem_raw, node_parent) -> np.ndarray:
     """Elements that are, or descend from, a node in ``fo.hidden_nodes``."""
-    ids = getattr(fo, "hidden_nodes", None)
-    if ids is None or ids.size == 0:
+    ids = fo.hidden_nodes
+    if ids.size == 0:
         return np.zeros(elem_raw.shape[0], bool)
     flag = np.zeros(node_parent.shape[0], bool)
     flag[ids] = True

@@ -100,13 +100,15 @@ def apply_textures(scene: Scene, mesh) -> int:
     """Overwrite ``mesh.vertex_reflectance`` on textured faces; returns how many vertices changed."""
     if not getattr(scene, "textures", None):
         return 0
-    pos = mesh.ref_points[mesh.vertex_point]
-    mask, rho = texture_reflectance(scene, pos, mesh.vertex_face)
+    # the hidden part of a face (under a block) reflects nothing: its texture is not read
+    hidden = getattr(mesh, "vertex_hidden", None)
+    lit = np.arange(mesh.n_vertices) if hidden is None else np.flatnonzero(~hidden)
+    pos = mesh.ref_points[mesh.vertex_point[lit]]
+    hit, rho = texture_reflectance(scene, pos, mesh.vertex_face[lit])
+    mask = np.zeros(mesh.n_vertices, bool)
+    mask[lit[hit]] = True
     if mask.any():
         vr = np.array(mesh.vertex_reflectance, copy=True)
         vr[mask] = rho
-        hidden = getattr(mesh, "element_hidden", None)
-        if hidden is not None and hidden.any():  # the hidden part of a face reflects nothing
-            vr[np.unique(mesh.element_vertices[hidden])] = 0.0
         mesh.vertex_reflectance = np.ascontiguousarray(vr)
     return int(mask.sum())

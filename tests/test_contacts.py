@@ -11,6 +11,7 @@ import pytest
 from radiosity_usd.contacts import cut_contacts
 from radiosity_usd.meshing import build_receiver_mesh
 from radiosity_usd.scene import scene_from_polygons
+from radiosity_usd.scenes.shadow_scenes import _box_faces
 
 
 def _grid(x0, x1, y0, y1, z, n, up=True):
@@ -26,18 +27,9 @@ def _grid(x0, x1, y0, y1, z, n, up=True):
 
 
 def _box(lo, hi, bottom=True):
-    """An axis-aligned box, faces outward, each face with its own four points."""
-    (x0, y0, z0), (x1, y1, z1) = lo, hi
-    quads = [
-        [(x0, y0, z1), (x1, y0, z1), (x1, y1, z1), (x0, y1, z1)],  # top
-        [(x0, y0, z0), (x1, y0, z0), (x1, y0, z1), (x0, y0, z1)],  # -y
-        [(x1, y1, z0), (x0, y1, z0), (x0, y1, z1), (x1, y1, z1)],  # +y
-        [(x0, y1, z0), (x0, y0, z0), (x0, y0, z1), (x0, y1, z1)],  # -x
-        [(x1, y0, z0), (x1, y1, z0), (x1, y1, z1), (x1, y0, z1)],  # +x
-    ]
-    if bottom:
-        quads.append([(x0, y0, z0), (x0, y1, z0), (x1, y1, z0), (x1, y0, z0)])
-    return quads
+    """An axis-aligned box, faces outward (top, -y, +y, -x, +x, bottom), each face with
+    its own four points."""
+    return _box_faces(lo, hi, bottom=bottom)
 
 
 def _scene(parts):
