@@ -200,12 +200,16 @@ def calibrate(name, scene, settings, repeat):
     mixed = np.zeros(V, np.bool_)
     decided = np.zeros((V, 2), np.int64)
     vpos = mesh.vertex_sample
+    # the thesis' near field alone, every leaf uniform at its mean (a first shot: a light's)
+    near2 = np.full(mesh.node_area.shape[0], settings.near_distance**2)
+    lin2 = np.zeros(mesh.node_area.shape[0])
+    corners = np.zeros((mesh.n_elements, 3, 3))
 
     def rays_shot(arrs):
         shoot(vpos, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver, mesh.node_points,
               mesh.node_normal, mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count,
-              mesh.node_children, node_u, subs, k, np.full(mesh.node_area.shape[0], settings.near_distance**2), st.ray_epsilon, *arrs, d_rad, rays,
-              mixed)
+              mesh.node_children, node_u, mesh.node_leaf_start, corners, subs, k, near2, lin2, st.ray_epsilon, *arrs,
+              d_rad, rays, mixed)
         return int(rays.sum())
 
     t_rays, _, n_rays = best_of(repeat, lambda: rays_shot(packed))
@@ -236,7 +240,8 @@ def calibrate(name, scene, settings, repeat):
             counts[:] = 0
             shoot_hemicubes(vpos, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points, mesh.node_normal,
                             mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count,
-                            mesh.node_children, node_u, subs, 0, k, np.full(mesh.node_area.shape[0], settings.near_distance**2), st.ray_epsilon, *arrs,
+                            mesh.node_children, node_u, mesh.node_leaf_start, corners, subs, 0, k, near2, lin2,
+                            st.ray_epsilon, *arrs,
                             ids, tri, cz, cf, frames, R, vs, ve, vf, -1, HEMICUBE_INVISIBLE_RADIUS, acc, rays, counts,
                             decided)
             return counts.sum(axis=0)

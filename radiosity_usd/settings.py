@@ -123,7 +123,8 @@ class Settings:
     """Normalised distance (distance / sqrt(area)) below which a subsource is split
     further for that receiver (thesis §3.4 ii uses 0.3 for the hemicube).  The least
     one: a node whose radiosity varies is split farther out, up to NEAR_FIELD_MAX
-    (kernels/shoot.node_near_field, NEAR_FIELD_ERROR)."""
+    (kernels/shoot.node_near_field, NEAR_FIELD_ERROR), and a leaf whose radiosity
+    varies is received with its linear field (kernels/shoot.leaf_linear_field)."""
     penumbra: str = "exact"
     """What a vertex in the penumbra of a light's shot gets (``PENUMBRA_METHODS``).
     A vertex is in a penumbra when some of the shot's subsources are visible

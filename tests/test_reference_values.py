@@ -5,7 +5,8 @@ The values were computed by ``python benchmarks/accuracy.py --store`` and are ke
 ``tests/data/references/``, so this needs no renderer.  The bounds are the errors measured
 today (``docs/accuracy.md``) with a margin for the reference's own noise:
 they say where the solver is today, and fail when it gets worse.  The accuracy issue's
-targets (mean <= 1 %, p95 <= 3 %) are not met yet.
+targets (mean <= 1 %, p95 <= 3 %) are met on the box and the Cornell box, not yet on the
+furniture room.
 """
 
 from __future__ import annotations
@@ -27,11 +28,12 @@ from radiosity_usd.solve import solve  # noqa: E402
 
 STORE = accuracy.STORE
 
-#: (mean, p95) relative error of the default bake (docs/accuracy.md; box 3.5 %, 14.4 %;
-#: Cornell 2.0 %, 8.8 %; furniture room 3.1 %, 9.1 %, since the contact lines; 3.9 %, 14.2 %;
-#: 3.2 %, 15.5 %; 7.5 %, 29 % before them; 7.5 %, 37 %; 4.9 %, 26 %; 9.0 %, 30 % when the
-#: values were stored), plus 15 % and a little for noise
-BOUNDS = {"box_on_floor": (0.041, 0.166), "cornell_premeshed": (0.024, 0.102), "furniture_room": (0.036, 0.105)}
+#: (mean, p95) relative error of the default bake (docs/accuracy.md; box 0.92 %, 2.2 %;
+#: Cornell 0.99 %, 2.6 %; furniture room 2.9 %, 8.7 %, since the leaves' linear field; 3.5 %,
+#: 14.4 %; 2.0 %, 8.8 %; 3.1 %, 9.1 % since the contact lines; 3.9 %, 14.2 %; 3.2 %, 15.5 %;
+#: 7.5 %, 29 % before them; 7.5 %, 37 %; 4.9 %, 26 %; 9.0 %, 30 % when the values were
+#: stored), plus 15 % and a little for noise
+BOUNDS = {"box_on_floor": (0.011, 0.026), "cornell_premeshed": (0.012, 0.031), "furniture_room": (0.034, 0.101)}
 
 pytestmark = pytest.mark.slow
 

@@ -57,7 +57,7 @@ def _record_floor(scene, max_edge, sub_edge):
     lens = np.zeros(V, np.int64)
     args = (mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points, mesh.node_normal,
             mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count, mesh.node_children,
-            subs, k, near2, settings.ray_epsilon)
+            subs, k, near2, np.zeros_like(near2), settings.ray_epsilon)
     row_lengths(*args, lens)
     start = np.zeros(V + 1, np.int64)
     np.cumsum(lens, out=start[1:])
@@ -202,6 +202,8 @@ def test_one_walk_recordings_are_the_rows_of_two_walks(monkeypatch):
     mesh, settings = _mesh(scene, 0.25)
     packed = build_occluders(scene).packed()
     near2 = np.full(mesh.node_area.shape[0], settings.near_distance ** 2)  # every node's near field
+    # every leaf received with its linear field within 2 x its size: rows with corner entries
+    lin2 = np.where(mesh.node_child_count == 0, 4.0, 0.0)
     V = mesh.n_vertices
     ones = np.ones((mesh.node_area.shape[0], 3))
     geo = np.empty(mesh.node_area.shape[0], np.int32)
@@ -209,7 +211,7 @@ def test_one_walk_recordings_are_the_rows_of_two_walks(monkeypatch):
     real = solver.record_blocks
     monkeypatch.setattr(solver, "record_blocks", lambda *a: (calls.append(a[-6].size), real(*a)))
     room = solver.RECORD_ROOM
-    n_patches = 0
+    n_patches = n_corner = 0
     for p in range(len(mesh.patch_roots)):
         k = select_subsources(mesh.patch_roots[p], mesh.node_area, mesh.node_edge, ones, mesh.node_child_start,
                               mesh.node_child_count, mesh.node_children, LUMINANCE, np.inf,
@@ -223,13 +225,13 @@ def test_one_walk_recordings_are_the_rows_of_two_walks(monkeypatch):
                 lens = np.zeros(V, np.int64)
                 kshoot.row_lengths(mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points,
                                    mesh.node_normal, mesh.node_centroid, mesh.node_area, mesh.node_child_start,
-                                   mesh.node_child_count, mesh.node_children, subs, k, near2, settings.ray_epsilon,
-                                   lens)
+                                   mesh.node_child_count, mesh.node_children, subs, k, near2, lin2,
+                                   settings.ray_epsilon, lens)
                 budget = 13 * int(lens.sum()) + 8 * (V + 1) + 1000
                 assert budget < 13 * V * max(1, k + room)  # the slices do not fit
             cache = solver.ShotRows(budget)
             rays = np.zeros(V, np.int64)
-            e = cache.record(p, mesh, subs, settings, near2, packed, rays)
+            e = cache.record(p, mesh, subs, settings, near2, lin2, packed, rays)
             assert e is not None
             got.append((e, rays.copy(), cache.rays, len(calls)))
         (a, ra, na, ca), (b, rb, nb, cb), (c, rc, nc, cc) = got
@@ -239,7 +241,9 @@ def test_one_walk_recordings_are_the_rows_of_two_walks(monkeypatch):
         assert np.array_equal(ra, rb) and np.array_equal(ra, rc) and na == nb == nc
         assert ca == 1 and cb > 1 and cc == 0  # one walk; retried blocks; lengths first
         n_patches += a[1].size > 0
+        n_corner += int(np.count_nonzero(a[1] < 0))
     assert n_patches >= 3
+    assert n_corner > 0  # leaves' corner entries were recorded
 
 
 @pytest.mark.parametrize("n", [0, 1, 63, 64, 65, 129, 1000])

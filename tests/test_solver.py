@@ -78,7 +78,26 @@ def blocker_room():
     return scene_from_polygons(pts, faces, reflectance=rho, emission=le, double_sided=[False, False, True, False])
 
 
-def test_converged_solution_equals_dense_solve_with_the_same_form_factors():
+def visible_pairs(scene, m, eps):
+    """Every (element, its leaf node, receiving vertex) with the vertex in front of the
+    leaf and the leaf's centre seen from the vertex's sample point (a naive ray test)."""
+    pos = m.vertex_sample
+    for e, node in enumerate(np.nonzero(m.node_child_count == 0)[0]):
+        c = m.node_centroid[node]
+        for v in np.nonzero(m.vertex_receiver)[0]:
+            d = pos[v] - c
+            if m.node_normal[node] @ d <= eps:
+                continue
+            dist = np.linalg.norm(d)
+            if not naive_occluded(scene.points, scene.triangles, c, d, eps / dist, 1 - eps / dist):
+                yield e, node, v
+
+
+def test_converged_solution_equals_dense_solve_with_the_same_form_factors(monkeypatch):
+    from radiosity_usd.solve import hybrid
+
+    # every leaf uniform at its mean (the thesis' model; the linear fields: the next test)
+    monkeypatch.setattr(hybrid, "leaf_linear_field", lambda *a: a[-1].fill(0.0))
     scene = blocker_room()
     # subsources = elements: no power or length grouping; one centre ray per pair, as K below
     # (penumbra "off"; the exact penumbra clip is checked in tests/test_shadow_clip.py)
@@ -88,22 +107,9 @@ def test_converged_solution_equals_dense_solve_with_the_same_form_factors():
     V, E = m.n_vertices, m.n_elements
     assert 40 < V < 400 and E < 600
     pos = m.vertex_sample
-    occ_tris = scene.triangles
-    eps = sol.settings.ray_epsilon
-    leaf_nodes = np.nonzero(m.node_child_count == 0)[0]
     K = np.zeros((V, E))
-    for e, node in enumerate(leaf_nodes):
-        poly = m.node_points[node]
-        c = m.node_centroid[node]
-        nrm = m.node_normal[node]
-        for v in np.nonzero(m.vertex_receiver)[0]:
-            d = pos[v] - c
-            if nrm @ d <= eps:
-                continue
-            dist = np.linalg.norm(d)
-            if naive_occluded(scene.points, occ_tris, c, d, eps / dist, 1 - eps / dist):
-                continue
-            K[v, e] = analytic(pos[v][None], m.vertex_normal[v][None], poly)[0]
+    for e, node, v in visible_pairs(scene, m, sol.settings.ray_epsilon):
+        K[v, e] = analytic(pos[v][None], m.vertex_normal[v][None], m.node_points[node])[0]
     P = np.zeros((E, V))
     for e in range(E):
         P[e, m.element_vertices[e]] += 1 / 3
@@ -117,6 +123,55 @@ def test_converged_solution_equals_dense_solve_with_the_same_form_factors():
         scale = np.abs(B).max()
         assert np.max(np.abs(got - B)) <= 1e-6 * scale
         assert np.count_nonzero(R > 1e-3 * scale) > V // 3  # the scene is really lit
+
+
+def test_converged_linear_leaves_equal_a_dense_solve_with_the_same_weights(monkeypatch):
+    """The elements' linear fields (kernels/shoot.linear_leaf_weights): with every leaf
+    taken linear within 2 normalised distances, the progressive solver's answer is the
+    dense solve of R = rho W (E + C R), W the per-corner weights (the same kernel's, itself
+    checked against a quadrature in tests/test_near_field.py) and C each corner's vertex:
+    the corners' bookkeeping, the recorded rows and the gathering add up."""
+    from radiosity_usd.kernels.shoot import linear_leaf_weights
+    from radiosity_usd.solve import hybrid
+
+    lin = 4.0
+
+    def every_leaf(ns, ne, child_count, leaf_start, node_u, corners, lum, error, min_near, max_near, out):
+        out[ns:ne] = np.where(child_count[ns:ne] == 0, lin, 0.0)
+
+    monkeypatch.setattr(hybrid, "leaf_linear_field", every_leaf)
+    scene = blocker_room()
+    settings = Settings(max_edge=0.6, tolerance=1e-13, max_subsource_edge=1e-9, penumbra="off")
+    sol = solve(scene, settings)
+    assert sol.stats["repeated_shots"] > 0  # recorded rows were repeated
+    m = sol.mesh
+    V, E = m.n_vertices, m.n_elements
+    pos = m.vertex_sample
+    W = np.zeros((V, E, 3))
+    g = np.zeros(3)
+    poly, work = np.zeros((3, 3)), np.zeros((8, 3))
+    n_linear = 0
+    for e, node, v in visible_pairs(scene, m, sol.settings.ray_epsilon):
+        d = pos[v] - m.node_centroid[node]
+        if d @ d < lin * m.node_area[node]:
+            linear_leaf_weights(m.node_points, node, m.node_area[node], lin, *pos[v], *m.vertex_normal[v],
+                                poly, work, g)
+            W[v, e] = g
+            n_linear += g.sum() > 0
+        else:
+            W[v, e] = analytic(pos[v][None], m.vertex_normal[v][None], m.node_points[node])[0] / 3
+    assert n_linear > 50
+    C = np.zeros((E, 3, V))
+    C[np.arange(E)[:, None], np.arange(3)[None, :], m.element_vertices] = 1.0
+    K = W.reshape(V, 3 * E) @ C.reshape(3 * E, V)
+    for ch in range(3):
+        rho = m.vertex_reflectance[:, ch]
+        A = np.eye(V) - rho[:, None] * K
+        rhs = rho * (W.sum(axis=2) @ m.element_emission[:, ch])
+        R = np.linalg.solve(A, rhs)
+        B = m.vertex_emission[:, ch] + R
+        scale = np.abs(B).max()
+        assert np.max(np.abs(sol.radiosity[:, ch] - B)) <= 1e-6 * scale
 
 
 def test_no_shot_makes_radiosity_negative_and_energy_is_bounded():

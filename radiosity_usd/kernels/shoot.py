@@ -77,10 +77,14 @@ NEAR_FIELD_ERROR = 0.01
 #: its square)
 NEAR_FIELD_MAX = 8.0
 
+#: the normalised distance within which a leaf whose radiosity varies by more than
+#: NEAR_FIELD_ERROR is received with its linear field at least (:func:`leaf_linear_field`)
+NEAR_FIELD_CONTACT = 2.0
+
 
 @njit
 def node_near_field(node_start, node_stop, leaf_start, leaf_stop, elem_unshot, node_unshot_, lum, near2, error,
-                    max_near, out):
+                    min_near, max_near, out):
     """``out[n]``: the squared normalised distance within which a vertex splits node n
     (of [node_start, node_stop)) into its children (:func:`receiver_test`): ``near2``
     (the setting, thesis §3.4), or farther where the node's radiosity varies.
@@ -91,8 +95,10 @@ def node_near_field(node_start, node_stop, leaf_start, leaf_stop, elem_unshot, n
     1 / (pi r^2) of the node's radiosity, and the mean misstates the part it sees
     by about s / r of it, where s = (max - min) / mean over the node's elements
     (luminance): an error of s / (pi r^3) of the node's radiosity.  So the node is
-    split within r = (s / (pi error))^(1/3), at most ``max_near``.  Leaves keep
-    ``near2``: they have no children."""
+    split within r = (s / (pi error))^(1/3), at most ``max_near``, and within
+    ``min_near`` at least where s is above ``error`` (a vertex touching the node's
+    plane by its edge sees mostly the field at its foot: :func:`leaf_linear_field`).
+    Leaves keep ``near2``: they have no children."""
     for n in range(node_start, node_stop):
         r2 = near2
         m = lum[0] * node_unshot_[n, 0] + lum[1] * node_unshot_[n, 1] + lum[2] * node_unshot_[n, 2]
@@ -103,10 +109,160 @@ def node_near_field(node_start, node_stop, leaf_start, leaf_stop, elem_unshot, n
                 y = lum[0] * elem_unshot[e, 0] + lum[1] * elem_unshot[e, 1] + lum[2] * elem_unshot[e, 2]
                 lo = min(lo, y)
                 hi = max(hi, y)
-            r = ((hi - lo) / m / (math.pi * error)) ** (1.0 / 3.0)
+            s = (hi - lo) / m
+            r = (s / (math.pi * error)) ** (1.0 / 3.0)
+            if s > error:
+                r = max(r, min_near)
             r = min(r, max_near)
             r2 = max(r2, r * r)
         out[n] = r2
+
+
+#: deepest level of a leaf's virtual subdivision into quarters (:func:`linear_leaf_weights`):
+#: the piece nearest a touching vertex is 1/64 of the leaf's edge
+LINEAR_DEPTH = 6
+
+#: sub-triangles a :func:`linear_leaf_weights` walk holds at once (3 per level and one)
+LINEAR_STACK = 3 * LINEAR_DEPTH + 4
+LINEAR_SLOTS = LINEAR_STACK * 9
+
+#: the quarters of a triangle (A, B, C) as rows of (A, B, C, ab, bc, ca)
+QUARTERS = np.array([[0, 3, 5], [3, 1, 4], [5, 4, 2], [3, 4, 5]], np.int64)
+
+
+@njit
+def leaf_linear_field(node_start, node_stop, node_child_count, node_leaf_start, node_unshot_, corner_unshot, lum,
+                      error, min_near, max_near, out):
+    """``out[n]``: the squared normalised distance within which a vertex receives leaf n
+    (of [node_start, node_stop)) with its linear field (:func:`linear_leaf_weights`)
+    instead of uniform at its mean; 0 where its corners agree (and for inner nodes).
+
+    A leaf is one element, its radiosity linear between its corners' values (the
+    mesh's interpolant), and received whole it counts as uniform at their mean.  The
+    error of that is the node's (:func:`node_near_field`), s / (pi r^3) of what the
+    vertex gets, with s = (max - min) / mean over the three corners (luminance): so
+    the linear field is taken within r = (s / (pi error))^(1/3), at most ``max_near``.
+
+    That estimate is for a vertex that sees the leaf from in front.  A vertex touching
+    the leaf's plane by its edge (a floor beside a wall, a ceiling's corner) sees, from
+    the leaf, mostly the field right at its foot, which differs from the mean by up to
+    s / 2 wherever it is: so where s is above ``error`` the leaf is taken linear within
+    ``min_near`` at least."""
+    for n in range(node_start, node_stop):
+        r2 = 0.0
+        if node_child_count[n] == 0:
+            e = node_leaf_start[n]
+            m = lum[0] * node_unshot_[n, 0] + lum[1] * node_unshot_[n, 1] + lum[2] * node_unshot_[n, 2]
+            if m > 0.0:
+                lo = np.inf
+                hi = -np.inf
+                for k in range(3):
+                    y = (lum[0] * corner_unshot[e, k, 0] + lum[1] * corner_unshot[e, k, 1]
+                         + lum[2] * corner_unshot[e, k, 2])
+                    lo = min(lo, y)
+                    hi = max(hi, y)
+                if hi > lo:
+                    s = (hi - lo) / m
+                    r = (s / (math.pi * error)) ** (1.0 / 3.0)
+                    if s > error:
+                        r = max(r, min_near)
+                    r = min(r, max_near)
+                    r2 = r * r
+        out[n] = r2
+
+
+@njit
+def linear_leaf_weights(node_pts, n, area, lin2, px, py, pz, nx, ny, nz, poly, work, g):
+    """``g[k]``: the form factor from vertex p (unit normal n) to leaf ``n`` weighted by
+    the linear function that is 1 at its corner k and 0 at the others, so that the
+    leaf's linear field with corner values u_k brings sum_k g[k] u_k (and sum_k g[k]
+    is the leaf's form factor).  Returns that sum.
+
+    The leaf is cut into quarters (its edges' midpoints) wherever a piece is nearer p
+    than ``sqrt(lin2)`` times its own size, that distance shrinking by 2^(1/3) a level
+    (its corners' spread halves: :func:`leaf_linear_field`), down to ``LINEAR_DEPTH``
+    levels; each piece is received exactly (Baum) at the field's value at its
+    centroid, which is the field's mean over it.  The cut depends on the geometry and
+    ``lin2`` alone, so every shot of a patch reaches p through the same weights."""
+    g[0] = 0.0
+    g[1] = 0.0
+    g[2] = 0.0
+    bary = carray(_stack_f64(LINEAR_SLOTS), (LINEAR_STACK, 3, 3))
+    level = carray(_stack_i32(LINEAR_STACK), LINEAR_STACK)
+    par = carray(_stack_f64(18), (6, 3))
+    for i in range(3):
+        for k in range(3):
+            bary[0, i, k] = 1.0 if i == k else 0.0
+    level[0] = 0
+    sp = 1
+    total = 0.0
+    shrink = 2.0 ** (-2.0 / 3.0)
+    while sp > 0:
+        sp -= 1
+        L = level[sp]
+        c0 = (bary[sp, 0, 0] + bary[sp, 1, 0] + bary[sp, 2, 0]) / 3.0
+        c1 = (bary[sp, 0, 1] + bary[sp, 1, 1] + bary[sp, 2, 1]) / 3.0
+        c2 = 1.0 - c0 - c1
+        for i in range(3):
+            for d in range(3):
+                poly[i, d] = (bary[sp, i, 0] * node_pts[n, 0, d] + bary[sp, i, 1] * node_pts[n, 1, d]
+                              + bary[sp, i, 2] * node_pts[n, 2, d])
+        dx = px - (poly[0, 0] + poly[1, 0] + poly[2, 0]) / 3.0
+        dy = py - (poly[0, 1] + poly[1, 1] + poly[2, 1]) / 3.0
+        dz = pz - (poly[0, 2] + poly[1, 2] + poly[2, 2]) / 3.0
+        if L < LINEAR_DEPTH and dx * dx + dy * dy + dz * dz < lin2 * shrink**L * area * 0.25**L:
+            # quarters of (A, B, C) with midpoints ab, bc, ca: (A, ab, ca), (ab, B, bc),
+            # (ca, bc, C), (ab, bc, ca), wound as the leaf
+            for k in range(3):
+                par[0, k] = bary[sp, 0, k]
+                par[1, k] = bary[sp, 1, k]
+                par[2, k] = bary[sp, 2, k]
+                par[3, k] = 0.5 * (par[0, k] + par[1, k])  # ab
+                par[4, k] = 0.5 * (par[1, k] + par[2, k])  # bc
+                par[5, k] = 0.5 * (par[2, k] + par[0, k])  # ca
+            for q in range(4):
+                for i in range(3):
+                    src = QUARTERS[q, i]
+                    for k in range(3):
+                        bary[sp + q, i, k] = par[src, k]
+                level[sp + q] = L + 1
+            sp += 4
+            continue
+        f = point_polygon_form_factor(poly, 3, px, py, pz, nx, ny, nz, work)
+        total += f
+        g[0] += f * c0
+        g[1] += f * c1
+        g[2] += f * c2
+    return total
+
+
+@njit
+def linear_near(node_pts, n, node_area, node_child_count, lin2, px, py, pz):
+    """Whether vertex p receives node ``n`` with its linear field: a leaf, and p nearer
+    its centroid than ``sqrt(lin2[n])`` times the square root of its area
+    (:func:`leaf_linear_field`)."""
+    if node_child_count[n] != 0 or lin2[n] <= 0.0:
+        return False
+    dx = px - (node_pts[n, 0, 0] + node_pts[n, 1, 0] + node_pts[n, 2, 0]) / 3.0
+    dy = py - (node_pts[n, 0, 1] + node_pts[n, 1, 1] + node_pts[n, 2, 1]) / 3.0
+    dz = pz - (node_pts[n, 0, 2] + node_pts[n, 1, 2] + node_pts[n, 2, 2]) / 3.0
+    return dx * dx + dy * dy + dz * dz < lin2[n] * node_area[n]
+
+
+@njit
+def received(node_pts, n, node_area, node_child_count, node_leaf_start, lin2, node_unshot_, corner_unshot,
+             px, py, pz, nx, ny, nz, poly, work, g):
+    """What vertex p gets from node ``n`` seen whole, before reflectance: its form
+    factor times its mean unshot radiosity, or for a leaf near p (:func:`linear_near`)
+    its linear field between its corners' unshot radiosity (:func:`linear_leaf_weights`)."""
+    if linear_near(node_pts, n, node_area, node_child_count, lin2, px, py, pz):
+        linear_leaf_weights(node_pts, n, node_area[n], lin2[n], px, py, pz, nx, ny, nz, poly, work, g)
+        e = node_leaf_start[n]
+        return (g[0] * corner_unshot[e, 0, 0] + g[1] * corner_unshot[e, 1, 0] + g[2] * corner_unshot[e, 2, 0],
+                g[0] * corner_unshot[e, 0, 1] + g[1] * corner_unshot[e, 1, 1] + g[2] * corner_unshot[e, 2, 1],
+                g[0] * corner_unshot[e, 0, 2] + g[1] * corner_unshot[e, 1, 2] + g[2] * corner_unshot[e, 2, 2])
+    f = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work)
+    return f * node_unshot_[n, 0], f * node_unshot_[n, 1], f * node_unshot_[n, 2]
 
 
 @njit
@@ -215,7 +371,7 @@ def subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work):
 @pjit
 def shoot(vpos, vnrm, vrho, vrecv,
           node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children, node_unshot_,
-          subs, n_subs, near2, eps_len,
+          node_leaf_start, corner_unshot, subs, n_subs, near2, lin2, eps_len,
           b_plane, b_link, b_tris, b_data,
           d_rad, rays, mixed):
     """Radiosity received by every vertex from the subsources ``subs[:n_subs]``.
@@ -244,6 +400,7 @@ def shoot(vpos, vnrm, vrho, vrecv,
         work = carray(_stack_f64(WORK_SLOTS), (MAX_POLY, 3))
         poly = carray(_stack_f64(9), (3, 3))
         stack = carray(_stack_i32(STACK), STACK)
+        g = carray(_stack_f64(3), 3)
         px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
         nx, ny, nz = vnrm[v, 0], vnrm[v, 1], vnrm[v, 2]
         a0 = 0.0
@@ -279,10 +436,11 @@ def shoot(vpos, vnrm, vrho, vrecv,
                     last = hit
                     n_blocked += 1
                     continue
-                f = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work)
-                a0 += f * node_unshot_[n, 0]
-                a1 += f * node_unshot_[n, 1]
-                a2 += f * node_unshot_[n, 2]
+                r0, r1, r2 = received(node_pts, n, node_area, node_child_count, node_leaf_start, lin2, node_unshot_,
+                                      corner_unshot, px, py, pz, nx, ny, nz, poly, work, g)
+                a0 += r0
+                a1 += r1
+                a2 += r2
         d_rad[v, 0] = vrho[v, 0] * a0
         d_rad[v, 1] = vrho[v, 1] * a1
         d_rad[v, 2] = vrho[v, 2] * a2
@@ -334,10 +492,10 @@ def vis_points(n, node_child_start, node_child_count, node_children, out):
 
 @pjit
 def row_lengths(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
-                node_children, subs, n_subs, near2, eps_len, out):
-    """``out[v]``: how many nodes vertex v receives from whole in the walk of
-    :func:`shoot` (:func:`_vertex_leaves`; its row's length in :func:`record_rows`);
-    no rays."""
+                node_children, subs, n_subs, near2, lin2, eps_len, out):
+    """``out[v]``: vertex v's row length in :func:`record_rows`: one entry for every node
+    it receives from whole in the walk of :func:`shoot` (:func:`_vertex_leaves`), three
+    for a leaf it receives with its linear field (:func:`linear_near`); no rays."""
     for iv in prange(spread_count(vpos.shape[0])):
         v = spread(iv, vpos.shape[0])  # blocks of vertices, even ones first (kernels/order.py)
         if v < 0:
@@ -346,20 +504,29 @@ def row_lengths(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
         if not vrecv[v]:
             continue
         stack = carray(_stack_i32(STACK), STACK)
-        _, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
-                              node_child_count, node_children, vpos[v, 0], vpos[v, 1], vpos[v, 2],
-                              vnrm[v, 0], vnrm[v, 1], vnrm[v, 2], near2, eps_len, stack,
-                              carray(_stack_i32(LEAF_SLOTS), LEAF_SLOTS))
-        out[v] = k
+        leaves, k = _vertex_leaves(subs, n_subs, node_pts, node_nrm, node_cen, node_area, node_child_start,
+                                   node_child_count, node_children, vpos[v, 0], vpos[v, 1], vpos[v, 2],
+                                   vnrm[v, 0], vnrm[v, 1], vnrm[v, 2], near2, eps_len, stack,
+                                   carray(_stack_i32(LEAF_SLOTS), LEAF_SLOTS))
+        m = k
+        for li in range(k):
+            if linear_near(node_pts, leaves[li], node_area, node_child_count, lin2, vpos[v, 0], vpos[v, 1],
+                           vpos[v, 2]):
+                m += 2
+        out[v] = m
 
 
 @njit
 def _record_vertex(px, py, pz, nx, ny, nz, node_pts, node_nrm, node_cen, node_area, node_child_start,
-                   node_child_count, node_children, subs, n_subs, near2, eps_len, b_plane, b_link, b_tris, b_data,
-                   row_node, row_ff, row_vis, j, end, keep_all):
+                   node_child_count, node_children, subs, n_subs, near2, lin2, eps_len, b_plane, b_link, b_tris,
+                   b_data, row_node, row_ff, row_vis, j, end, keep_all):
     """Vertex p's recorded row (:func:`record_rows`) written from entry ``j`` on, before
-    ``end``; with ``keep_all`` False only the entries with a visible point.  Returns
-    (the next entry, or -1 when the row does not fit before ``end``; the rays cast)."""
+    ``end``; with ``keep_all`` False only the entries with a visible point.  A leaf
+    received with its linear field (:func:`linear_near`) takes three entries, one a
+    corner k: node ``-(3 n + k) - 1``, its weight of :func:`linear_leaf_weights`.
+    Returns (the next entry, or -1 when the row does not fit before ``end``; the rays
+    cast)."""
+    g = carray(_stack_f64(3), 3)
     work = carray(_stack_f64(WORK_SLOTS), (MAX_POLY, 3))
     poly = carray(_stack_f64(9), (3, 3))
     stack = carray(_stack_i32(STACK), STACK)
@@ -382,19 +549,31 @@ def _record_vertex(px, py, pz, nx, ny, nz, node_pts, node_nrm, node_cen, node_ar
                 last = hit
             else:
                 bits |= 1 << i
-        if bits or keep_all:
-            if j >= end:
+        if not (bits or keep_all):
+            continue
+        if linear_near(node_pts, n, node_area, node_child_count, lin2, px, py, pz):
+            if j + 3 > end:
                 return -1, nr
-            row_node[j] = n
-            row_vis[j] = bits
-            row_ff[j] = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work) if bits else 0.0
-            j += 1
+            if bits:
+                linear_leaf_weights(node_pts, n, node_area[n], lin2[n], px, py, pz, nx, ny, nz, poly, work, g)
+            for c in range(3):
+                row_node[j] = -(3 * n + c) - 1
+                row_vis[j] = bits
+                row_ff[j] = g[c] if bits else 0.0
+                j += 1
+            continue
+        if j >= end:
+            return -1, nr
+        row_node[j] = n
+        row_vis[j] = bits
+        row_ff[j] = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work) if bits else 0.0
+        j += 1
     return j, nr
 
 
 @pjit
 def record_rows(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
-                node_children, subs, n_subs, near2, eps_len, b_plane, b_link, b_tris, b_data,
+                node_children, subs, n_subs, near2, lin2, eps_len, b_plane, b_link, b_tris, b_data,
                 row_start, row_node, row_ff, row_vis, rays):
     """Record a shot of ``subs[:n_subs]`` for :func:`shoot_rows`: the walk of
     :func:`shoot` (:func:`_vertex_leaves`, on the nodes' area centroids ``node_cen``),
@@ -411,14 +590,14 @@ def record_rows(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node
             continue
         _, nr = _record_vertex(vpos[v, 0], vpos[v, 1], vpos[v, 2], vnrm[v, 0], vnrm[v, 1], vnrm[v, 2],
                                node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
-                               node_children, subs, n_subs, near2, eps_len, b_plane, b_link, b_tris, b_data,
+                               node_children, subs, n_subs, near2, lin2, eps_len, b_plane, b_link, b_tris, b_data,
                                row_node, row_ff, row_vis, row_start[v], row_start[v + 1], True)
         rays[v] = nr
 
 
 @pjit
 def record_blocks(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
-                  node_children, subs, n_subs, near2, eps_len, b_plane, b_link, b_tris, b_data,
+                  node_children, subs, n_subs, near2, lin2, eps_len, b_plane, b_link, b_tris, b_data,
                   blocks, block, cap, slab_node, slab_ff, slab_vis, row_len, fill, rays):
     """:func:`record_rows` in one walk, without the rows' lengths beforehand: block
     ``blocks[i]`` (vertices ``[b * block, b * block + block)``) writes its vertices'
@@ -441,7 +620,7 @@ def record_blocks(vpos, vnrm, vrecv, node_pts, node_nrm, node_cen, node_area, no
                 continue
             jn, nr = _record_vertex(vpos[v, 0], vpos[v, 1], vpos[v, 2], vnrm[v, 0], vnrm[v, 1], vnrm[v, 2],
                                     node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count,
-                                    node_children, subs, n_subs, near2, eps_len, b_plane, b_link, b_tris, b_data,
+                                    node_children, subs, n_subs, near2, lin2, eps_len, b_plane, b_link, b_tris, b_data,
                                     slab_node, slab_ff, slab_vis, j, j0 + cap, False)
             rays[v] = nr
             if jn < 0:
@@ -495,11 +674,13 @@ def vis_weights(node_start, node_stop, node_area, node_unshot_, node_child_start
 
 
 @pjit
-def shoot_rows(row_start, row_node, row_ff, row_vis, weights, node_unshot_, vrho, vrecv, d_rad, rays, mixed):
+def shoot_rows(row_start, row_node, row_ff, row_vis, weights, node_unshot_, node_leaf_start, corner_unshot, vrho,
+               vrecv, d_rad, rays, mixed):
     """A shot repeated from its recorded rows (:func:`record_rows`), no rays: every
     vertex receives, from every node of its row, the node's form factor times its
     present unshot radiosity times the share of its unshot power on the visibility
-    points the vertex sees (``weights``, :func:`vis_weights`).  Vertex v's row is
+    points the vertex sees (``weights``, :func:`vis_weights`); from a leaf's corner entry
+    (:func:`_record_vertex`), its weight times that corner's unshot radiosity.  Vertex v's row is
     ``row_start[v]:row_start[v + 1]``; writes ``d_rad`` (reflectance applied) and zero
     ``rays`` and ``mixed``."""
     for iv in prange(spread_count(vrho.shape[0])):
@@ -512,6 +693,11 @@ def shoot_rows(row_start, row_node, row_ff, row_vis, weights, node_unshot_, vrho
         if vrecv[v]:
             for j in range(row_start[v], row_start[v + 1]):
                 n = row_node[j]
+                corner = -1
+                if n < 0:  # a leaf's corner entry (_record_vertex)
+                    c = -n - 1
+                    n = c // 3
+                    corner = c - 3 * n
                 b = row_vis[j]
                 s = 0.0
                 i = 0
@@ -521,9 +707,15 @@ def shoot_rows(row_start, row_node, row_ff, row_vis, weights, node_unshot_, vrho
                     b >>= 1
                     i += 1
                 f = row_ff[j] * s
-                a0 += f * node_unshot_[n, 0]
-                a1 += f * node_unshot_[n, 1]
-                a2 += f * node_unshot_[n, 2]
+                if corner >= 0:
+                    e = node_leaf_start[n]
+                    a0 += f * corner_unshot[e, corner, 0]
+                    a1 += f * corner_unshot[e, corner, 1]
+                    a2 += f * corner_unshot[e, corner, 2]
+                else:
+                    a0 += f * node_unshot_[n, 0]
+                    a1 += f * node_unshot_[n, 1]
+                    a2 += f * node_unshot_[n, 2]
         d_rad[v, 0] = vrho[v, 0] * a0
         d_rad[v, 1] = vrho[v, 1] * a1
         d_rad[v, 2] = vrho[v, 2] * a2
@@ -534,7 +726,7 @@ def shoot_rows(row_start, row_node, row_ff, row_vis, weights, node_unshot_, vrho
 @pjit
 def shoot_hemicubes(vpos, vnrm, vrecv,
                     node_pts, node_nrm, node_cen, node_area, node_child_start, node_child_count, node_children,
-                    node_unshot_, subs, s0, s1, near2, eps_len,
+                    node_unshot_, node_leaf_start, corner_unshot, subs, s0, s1, near2, lin2, eps_len,
                     b_plane, b_link, b_tris, b_data,
                     hc_ids, hc_tri, hc_cz, hc_cf, hc_frames, hc_res, vf_start, vf_stop, vf_faces,
                     vis_radius, inv_radius, acc, rays, pretest_counts, decided):
@@ -556,6 +748,7 @@ def shoot_hemicubes(vpos, vnrm, vrecv,
         work = np.empty((MAX_POLY, 3))
         poly = np.empty((3, 3))
         stack = np.empty(STACK, np.int32)
+        g = np.empty(3)
         v_lo = blk * VERTEX_BLOCK
         v_hi = min(V, v_lo + VERTEX_BLOCK)
         # hemicube by hemicube over a block of vertices: the look-ups of one
@@ -619,10 +812,11 @@ def shoot_hemicubes(vpos, vnrm, vrecv,
                         n_blk += 1
                         continue
                     n_vis += 1
-                    f = subsource_form_factor(node_pts, n, px, py, pz, nx, ny, nz, poly, work)
-                    a0 += f * node_unshot_[n, 0]
-                    a1 += f * node_unshot_[n, 1]
-                    a2 += f * node_unshot_[n, 2]
+                    r0, r1, r2 = received(node_pts, n, node_area, node_child_count, node_leaf_start, lin2,
+                                          node_unshot_, corner_unshot, px, py, pz, nx, ny, nz, poly, work, g)
+                    a0 += r0
+                    a1 += r1
+                    a2 += r2
                 acc[v, 0] = a0
                 acc[v, 1] = a1
                 acc[v, 2] = a2
@@ -646,6 +840,23 @@ def count_front(vpos, vrecv, node_nrm, node_cen, subs, n_subs, eps_len):
                              + node_nrm[n, 2] * (vpos[v, 2] - node_cen[n, 2])) > eps_len:
                 total += 1
     return total
+
+
+@njit
+def gather_to_corners(elem_vertices, d_rad, elem_unshot, corner_unshot):
+    """:func:`gather_to_elements`, and each element's corners' received radiosity added to
+    their unshot radiosity ``corner_unshot`` (E, 3, 3): the element's linear field, whose
+    mean is its unshot radiosity."""
+    for e in range(elem_vertices.shape[0]):
+        for k in range(3):
+            v = elem_vertices[e, k]
+            for ch in range(3):
+                corner_unshot[e, k, ch] += d_rad[v, ch]
+        a = elem_vertices[e, 0]
+        b = elem_vertices[e, 1]
+        c = elem_vertices[e, 2]
+        for ch in range(3):
+            elem_unshot[e, ch] += (d_rad[a, ch] + d_rad[b, ch] + d_rad[c, ch]) / 3.0
 
 
 @njit

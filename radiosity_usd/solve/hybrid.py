@@ -29,11 +29,12 @@ import numpy as np
 from ..accel import BSPTree, ConvexParts, build_occluders, occluder_faces
 from ..errors import SolverError
 from ..kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
-from ..kernels.shoot import (MAX_VIS, NEAR_FIELD_ERROR, NEAR_FIELD_MAX, PENUMBRA_BISECT, PENUMBRA_MAX_DEPTH,
-                             PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae, count_front, flag_corner_shadows,
-                             flag_neighbours, gather_blocks, gather_to_elements, node_near_field, node_ray_origins,
-                             node_unshot, record_blocks, record_rows, refine_penumbrae, row_lengths,
-                             select_subsources, shoot, shoot_hemicubes, shoot_rows, vis_weights)
+from ..kernels.shoot import (MAX_VIS, NEAR_FIELD_CONTACT, NEAR_FIELD_ERROR, NEAR_FIELD_MAX, PENUMBRA_BISECT,
+                             PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae, count_front,
+                             flag_corner_shadows, flag_neighbours, gather_blocks, gather_to_corners,
+                             leaf_linear_field, node_near_field, node_ray_origins, node_unshot, record_blocks,
+                             record_rows, refine_penumbrae, row_lengths, select_subsources, shoot, shoot_hemicubes,
+                             shoot_rows, vis_weights)
 from ..memory import shot_rows_budget
 from ..meshing import LUMINANCE, ReceiverMesh
 from ..settings import VISIBILITY_METHODS, Settings
@@ -126,10 +127,11 @@ class ShotRows:
         self.used -= sum(a.nbytes for a in self.rows.pop(p))
         return None
 
-    def record(self, p: int, mesh: ReceiverMesh, subs: np.ndarray, settings: Settings, near2: np.ndarray, packed,
-               rays: np.ndarray):
+    def record(self, p: int, mesh: ReceiverMesh, subs: np.ndarray, settings: Settings, near2: np.ndarray,
+               lin2: np.ndarray, packed, rays: np.ndarray):
         """Record patch ``p``'s cut by edge and shape (:func:`record_rows`, the rays
-        cast into ``rays``) with the nodes' near fields ``near2`` (N,), and return its
+        cast into ``rays``) with the nodes' near fields ``near2`` (N,) and their leaves'
+        linear fields ``lin2`` (N,, :func:`leaf_linear_field`), and return its
         rows; None, and nothing cast, when that cut does not hold ``subs`` or its rows
         do not fit."""
         if self._geo is None:
@@ -144,7 +146,7 @@ class ShotRows:
             return None
         walk = (mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, mesh.node_points, mesh.node_normal,
                 mesh.node_centroid, mesh.node_area, mesh.node_child_start, mesh.node_child_count,
-                mesh.node_children, geo, kg, near2, settings.ray_epsilon)
+                mesh.node_children, geo, kg, near2, lin2, settings.ray_epsilon)
         V = mesh.n_vertices
         rows = self._record_once(p, walk, packed, rays, V, kg, geo)
         if rows is not False:
@@ -323,7 +325,7 @@ class HybridShots(Shots):
 
     def __init__(self, mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, occluder_face=None, unshot=None,
                  emitted=None, schedule=None, gathered=None, ray_origin="power", min_subsources=1,
-                 shot_rows_bytes=None):
+                 shot_rows_bytes=None, corner_unshot=None):
         if ray_origin not in ("power", "centroid"):
             raise SolverError(f"ray_origin must be 'power' or 'centroid', got {ray_origin!r}")
         self.mesh, self.bsp, self.settings = mesh, bsp, settings
@@ -352,6 +354,11 @@ class HybridShots(Shots):
             self.acc = np.zeros((V, 3))
             self.pretest_counts = np.zeros((V, 3), np.int64)
             self.decided = np.zeros((V, 2), np.int64)
+        if corner_unshot is not None:
+            if corner_unshot.shape != (E, 3, 3):
+                raise SolverError(f"corner_unshot must have shape ({E}, 3, 3), got {corner_unshot.shape}")
+            if unshot is None:
+                unshot = corner_unshot.mean(axis=1)
         if unshot is None:
             unshot = mesh.element_emission.copy()
         elif unshot.shape != (E, 3):
@@ -384,12 +391,19 @@ class HybridShots(Shots):
         # a schedule's shots send what their patches had unshot when it began: what they
         # receive from each other waits until its end
         self.pending = None if schedule is None else np.zeros_like(unshot)
+        # the elements' unshot radiosity at their corners (their linear field; its mean is
+        # ``unshot``): what they were given is uniform, what they receive is per vertex
+        self.corner_unshot = (np.repeat(unshot[:, None, :], 3, axis=1) if corner_unshot is None
+                              else corner_unshot)
+        self.corner_pending = None if schedule is None else np.zeros_like(self.corner_unshot)
         self.idle = E == 0 or self.emitted <= 0.0 or not np.any(self.elem_power > 0)
         self.max_power = settings.max_subsource_power * self.emitted
         self.near2 = settings.near_distance**2
         # every node's near field (node_near_field: wider where its radiosity varies)
         self.node_near2 = np.full(max(1, mesh.node_area.shape[0]), self.near2)
         self.near_fixed = np.zeros(len(mesh.patch_roots), bool)
+        # every leaf's linear field (leaf_linear_field: 0 where its corners agree)
+        self.node_lin2 = np.zeros(max(1, mesh.node_area.shape[0]))
         self.total_rays = 0
         self.total_subs = 0
         self.hc_shots = 0
@@ -458,7 +472,8 @@ class HybridShots(Shots):
         if self.cache is not None and not (settings.penumbra != "off" and self.lights[p]):
             rows = self.cache.lookup(p, subs[:k])
             if rows is None and self.patch_shots[p] >= RECORD_AFTER:
-                rows = self.cache.record(p, mesh, subs[:k], settings, self.node_near2, self.packed, rays)
+                rows = self.cache.record(p, mesh, subs[:k], settings, self.node_near2, self.node_lin2, self.packed,
+                                         rays)
         t_cache = time.perf_counter() - t_cache
         use_hc = rows is None and self.mode == "hemicube+rays"
         n_tests = 0
@@ -484,14 +499,15 @@ class HybridShots(Shots):
             if rows is not None:
                 vis_weights(ns, ne, mesh.node_area, node_u, mesh.node_child_start, mesh.node_child_count,
                             mesh.node_children, lum, self.vis_w)
-                shoot_rows(rows[0], rows[1], rows[2], rows[4], self.vis_w, node_u, vrho, mesh.vertex_receiver,
-                           d_rad, rays, mixed)
+                shoot_rows(rows[0], rows[1], rows[2], rows[4], self.vis_w, node_u, mesh.node_leaf_start,
+                           self.corner_unshot, vrho, mesh.vertex_receiver, d_rad, rays, mixed)
             else:
                 shoot(
                     vpos, mesh.vertex_normal, vrho, mesh.vertex_receiver,
                     mesh.node_points, mesh.node_normal, node_org, mesh.node_area,
                     mesh.node_child_start, mesh.node_child_count, mesh.node_children, node_u,
-                    subs, k, self.node_near2, settings.ray_epsilon,
+                    mesh.node_leaf_start, self.corner_unshot, subs, k, self.node_near2, self.node_lin2,
+                    settings.ray_epsilon,
                     *self.packed,
                     d_rad, rays, mixed,
                 )
@@ -512,9 +528,13 @@ class HybridShots(Shots):
             self.expected[i] += c_hc if use_hc else c_rays
             self.scale[i] = self.measured[i] / self.expected[i] if self.expected[i] > 0 else 1.0
         unshot[l0:l1] = 0.0
+        self.corner_unshot[l0:l1] = 0.0
         self.patch_shots[p] += 1
         pending = self.pending
-        gather_to_elements(mesh.element_vertices, d_rad, unshot if pending is None else pending)
+        if pending is None:
+            gather_to_corners(mesh.element_vertices, d_rad, unshot, self.corner_unshot)
+        else:
+            gather_to_corners(mesh.element_vertices, d_rad, pending, self.corner_pending)
         self.received += d_rad
         self.elem_power = mesh.element_area * ((unshot if pending is None else unshot + pending) @ lum)
         self.total_rays += int(rays.sum())
@@ -536,14 +556,17 @@ class HybridShots(Shots):
         (6e-6 with the thesis' near field alone; 0.09 % against 0.39 % at 1/4 of the
         side); and they would record the patch's rows again and again."""
         mesh = self.mesh
-        elem, node = self.unshot, self.node_u
+        elem, node, corner = self.unshot, self.node_u, self.corner_unshot
         if self.pending is not None:
             elem = self.unshot + self.pending
+            corner = self.corner_unshot + self.corner_pending
             node = np.empty_like(self.node_u)
             node_unshot(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, mesh.element_area, elem, mesh.node_area,
                         node)
         node_near_field(ns, ne, mesh.node_leaf_start, mesh.node_leaf_stop, elem, node, self.lum,
-                        self.near2, NEAR_FIELD_ERROR, NEAR_FIELD_MAX, self.node_near2)
+                        self.near2, NEAR_FIELD_ERROR, NEAR_FIELD_CONTACT, NEAR_FIELD_MAX, self.node_near2)
+        leaf_linear_field(ns, ne, mesh.node_child_count, mesh.node_leaf_start, node, corner, self.lum,
+                          NEAR_FIELD_ERROR, NEAR_FIELD_CONTACT, NEAR_FIELD_MAX, self.node_lin2)
         self.near_fixed[p] = True
 
     def _shoot_hemicubes(self, k: int) -> None:
@@ -569,7 +592,8 @@ class HybridShots(Shots):
                 mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver,
                 mesh.node_points, mesh.node_normal, self.node_org, mesh.node_area,
                 mesh.node_child_start, mesh.node_child_count, mesh.node_children, self.node_u,
-                self.subs, s0, s1, self.node_near2, settings.ray_epsilon,
+                mesh.node_leaf_start, self.corner_unshot, self.subs, s0, s1, self.node_near2, self.node_lin2,
+                settings.ray_epsilon,
                 *self.packed,
                 self.hc_ids, self.hc_tri, self.hc_cz, self.hc_cf, self.hc_frames, self.R,
                 self.vf_start, self.vf_stop, self.vf_faces,
@@ -643,6 +667,7 @@ class HybridShots(Shots):
         """``(radiosity, stats)`` after :func:`progressive` returned ``loop``."""
         if self.pending is not None:
             self.unshot += self.pending
+            self.corner_unshot += self.corner_pending
         stats = dict(shots=0, rays=0, subsources=0, emitted_power_w=self.emitted, residual=0.0, converged=True,
                      visibility=self.mode)
         if self.idle:
@@ -669,7 +694,7 @@ class HybridShots(Shots):
 def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, progress=None,
                       occluder_face=None, observer=None, unshot=None, emitted=None, schedule=None,
                       gathered=None, first_shot=0, ray_origin="power", min_subsources=1,
-                      shot_rows_bytes=None):
+                      shot_rows_bytes=None, corner_unshot=None):
     """The hybrid's shots through :func:`~radiosity_usd.solve.loop.progressive` on a ready
     mesh and BSP tree; returns (radiosity, stats).
 
@@ -680,6 +705,9 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
 
     * ``unshot (E, 3)``: the elements' unshot radiosity to start from (default
       their emission), updated in place;
+    * ``corner_unshot (E, 3, 3)``: the same at each element's corners (in
+      ``element_vertices`` order), its linear field, updated in place (default: each
+      corner at ``unshot``; given alone, ``unshot`` is its corners' mean);
     * ``emitted``: the power (luminance W) the residual is a share of (default
       the start's unshot power);
     * ``schedule``: shoot these patches once each, in this order, then stop
@@ -702,7 +730,8 @@ def shoot_progressive(mesh: ReceiverMesh, bsp: BSPTree, settings: Settings, *, p
     """
     shots = HybridShots(mesh, bsp, settings, occluder_face=occluder_face, unshot=unshot, emitted=emitted,
                         schedule=schedule, gathered=gathered, ray_origin=ray_origin,
-                        min_subsources=min_subsources, shot_rows_bytes=shot_rows_bytes)
+                        min_subsources=min_subsources, shot_rows_bytes=shot_rows_bytes,
+                        corner_unshot=corner_unshot)
     loop = progressive(shots, settings.tolerance, settings.max_shots, progress=progress, observer=observer,
                        first_shot=first_shot)
     return shots.finish(loop)
