@@ -10,7 +10,9 @@ the solver evaluates each vertex (``ReceiverMesh.vertex_sample``: the vertex its
 hair inside its face at an edge, the limit from inside), looking along its normal.
 
 Error per vertex: |B - B_ref| / B_ref in luminance, over the vertices whose reference is
-at least ``--floor`` of the scene's mean (darker ones are reported apart).  The
+at least ``--floor`` of the scene's mean (darker ones are reported apart) and that are
+not within ``LIGHT_CLEARANCE`` of the scene's diagonal of a light (:func:`near_lights`:
+the reference is wrong there; their count is reported).  The
 reference's own spread (standard error of its mean over ``--repeats`` paths) is printed
 beside it.  ``--store`` writes the reference values to ``tests/data/references/`` so that
 tests can compare without Radiance; ``--stored`` compares with those instead of running it.
@@ -95,9 +97,71 @@ def vertex_classes(scene, points, faces) -> np.ndarray:
     return out
 
 
-def errors(b, b_ref, floor):
+#: a point nearer an emitter than this share of the scene's diagonal is not compared
+#: (:func:`near_lights`)
+LIGHT_CLEARANCE = 1e-3
+
+
+def _segment_distance(p, a, b):
+    d = b - a
+    t = np.clip((p - a) @ d / max(float(d @ d), 1e-300), 0.0, 1.0)
+    return np.linalg.norm(a + t[:, None] * d - p, axis=1)
+
+
+def _triangle_distance(points, a, b, c):
+    n = np.cross(b - a, c - a)
+    nn = float(n @ n)
+    if nn <= 0:
+        return np.full(len(points), np.inf)
+    h = (points - a) @ n / nn
+    q = points - h[:, None] * n  # the points' feet on the triangle's plane
+    lam = [np.cross(y - x, q - x) @ n / nn for x, y in ((b, c), (c, a), (a, b))]
+    inside = (lam[0] >= 0) & (lam[1] >= 0) & (lam[2] >= 0)
+    edges = np.minimum(np.minimum(_segment_distance(points, a, b), _segment_distance(points, b, c)),
+                       _segment_distance(points, c, a))
+    return np.where(inside, np.abs(h) * np.sqrt(nn), edges)
+
+
+def near_lights(scene, points, clearance=LIGHT_CLEARANCE) -> np.ndarray:
+    """Which ``points`` lie within ``clearance`` x the scene's diagonal both of an emitting
+    triangle and of a surface at an angle to it: where a wall meets a light flush with the
+    ceiling, the wall's top and the ceiling beside it.  Radiance's reference is wrong
+    there: from a point 2.5e-5 m below the edge of such a light, on the wall, the light's
+    analytic form factor is 0.5 (irradiance 4.71 W m^-2 in the furniture room) and rtrace
+    gives 0.245 +- 0.005 with 8,192 paths (10.5 +- 6.9 at 1e-4 m, 4.5 +- 0.28 at 1e-2 m):
+    its light samples miss the part of the light right at the point, and its standard
+    error does not show it; the ceiling beside the wall sees that wall's top.  The error
+    there says nothing of the solver.  Points by a light with only its own plane around
+    (a ceiling round a light in a hole) are kept: they do not see it."""
+    points = np.asarray(points, np.float64)
+    tol = clearance * (scene.scene_diagonal() or 1.0)
+    tri = scene.points[scene.triangles]  # (T, 3, 3)
+    tn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+    tn /= np.maximum(np.linalg.norm(tn, axis=1, keepdims=True), 1e-300)
+    light = scene.face_emission[scene.triangle_face].max(axis=1) > 0
+    near = np.zeros(len(points), bool)
+    for t in np.nonzero(light)[0]:
+        by = _triangle_distance(points, *tri[t]) < tol
+        if not by.any():
+            continue
+        k = np.nonzero(by)[0]
+        angled = np.nonzero(np.abs(tn @ tn[t]) < 1 - 1e-6)[0]
+        for u in angled:
+            k = k[_triangle_distance(points[k], *tri[u]) >= tol]
+            if k.size == 0:
+                break
+        near |= by
+        near[k] = False  # by the light, but with no surface at an angle to it near
+    return near
+
+
+def errors(b, b_ref, floor, keep=None):
+    """``(lit, rel)``: which points are compared (reference at least ``floor`` of the
+    mean, and ``keep`` where given) and their relative errors (luminance)."""
     lb, lr = b @ LUMINANCE, b_ref @ LUMINANCE
     lit = lr >= floor * lr.mean()
+    if keep is not None:
+        lit &= keep
     rel = np.abs(lb - lr)[lit] / lr[lit]
     return lit, rel
 
@@ -175,10 +239,12 @@ def main(argv=None) -> int:
                                          repeats=args.repeats)
                 t_ref = time.perf_counter() - t1
                 repeats, out["rtrace"] = args.repeats, list(rr.RTRACE_PARAMS)
-            lit, rel = errors(sol.radiosity[v], b_ref, args.floor)
+            near = near_lights(scene, m.vertex_sample[v])
+            lit, rel = errors(sol.radiosity[v], b_ref, args.floor, keep=~near)
             spread = (se @ LUMINANCE)[lit] / (b_ref @ LUMINANCE)[lit]
             out["scenes"][name] = {
-                "input_vertices": n_input, "sampled": int(v.size), "reference_paths_per_point": repeats, "compared": int(lit.sum()), "output_vertices": int(m.n_vertices),
+                "input_vertices": n_input, "sampled": int(v.size), "reference_paths_per_point": repeats,
+                "compared": int(lit.sum()), "near_lights": int(near.sum()), "output_vertices": int(m.n_vertices),
                 "shots": int(sol.stats["shots"]), "bake_s": round(t_bake, 2), "reference_s": round(t_ref, 1),
                 "mean_error": float(rel.mean()), "p95_error": float(np.percentile(rel, 95)),
                 "max_error": float(rel.max()), "reference_spread_mean": float(spread.mean()),

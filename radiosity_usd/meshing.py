@@ -747,6 +747,10 @@ def _element_hidden(fo, elem_raw, node_parent) -> np.ndarray:
 #: sample point is moved into its elements
 SAMPLE_NUDGE = 1e-4
 
+#: a vertex whose elements' wedge falls short of a full turn by less than about this
+#: many radians is inside its face (:func:`sample_positions`)
+SAMPLE_FULL_TURN = 0.05
+
 
 def sample_positions(vertex_pos: np.ndarray, element_vertices: np.ndarray, element_centroid: np.ndarray) -> np.ndarray:
     """Points at which vertex radiosity is evaluated.
@@ -756,33 +760,45 @@ def sample_positions(vertex_pos: np.ndarray, element_vertices: np.ndarray, eleme
     edge-on (F = 0) from the floor's edge vertices, although from any point just
     inside the floor it fills a quarter of the hemisphere.  The value the
     interpolation needs is the limit from inside, so a vertex whose incident
-    elements lie to one side of it (boundary, corner) is sampled a tiny distance
-    into them: ``SAMPLE_NUDGE`` times its shortest incident edge, along the mean
-    direction to their centroids.  Interior vertices, whose element centroids
-    surround them, stay where they are.  Rays then end inside the face, not on
-    an edge shared with a neighbouring surface.
+    elements do not go round it (boundary, corner) is sampled a tiny distance into
+    them: ``SAMPLE_NUDGE`` times its shortest incident edge, along the bisector of
+    the wedge they fill.  That is the mean direction over the wedge: the sum over the
+    vertex's corners of the integral of the unit direction over each corner's angle,
+    n x (u_a - u_b) for its edges u_a to u_b (counterclockwise about the element's
+    normal n), of length 2 sin(angle / 2) for the whole wedge, 0 for a full turn.  (The
+    mean direction to the elements' centroids was used before: at a lit copy on a
+    block's corner, three quarters of the floor around it, it could point under the
+    block or vanish.)  Vertices the elements go round (the wedge's vector shorter than
+    ``SAMPLE_FULL_TURN``, a turn short of 360 degrees by about that many radians) stay
+    where they are.  Rays then end inside the face, not on an edge shared with a
+    neighbouring surface.
     """
     V = vertex_pos.shape[0]
     if V == 0:
         return vertex_pos.copy()
     corner_v = element_vertices.reshape(-1)
     corner_c = np.repeat(element_centroid, 3, axis=0)
-    off = corner_c - vertex_pos[corner_v]
-    dist = np.linalg.norm(off, axis=1)
-    s = np.zeros((V, 3))
-    np.add.at(s, corner_v, off)
-    cnt = np.bincount(corner_v, minlength=V).astype(float)
-    mean_d = np.bincount(corner_v, weights=dist, minlength=V)
+    dist = np.linalg.norm(corner_c - vertex_pos[corner_v], axis=1)
     min_d = np.full(V, np.inf)
     np.minimum.at(min_d, corner_v, dist)
-    mean_d = mean_d / np.maximum(cnt, 1)
-    sl = np.linalg.norm(s, axis=1) / np.maximum(cnt, 1)
-    boundary = (sl > 0.05 * mean_d) & np.isfinite(min_d)
+    tri = vertex_pos[element_vertices]  # (E, 3, 3)
+    ea = np.roll(tri, -1, axis=1) - tri  # corner k to corner k + 1
+    eb = np.roll(tri, 1, axis=1) - tri  # corner k to corner k - 1
+    la = np.linalg.norm(ea, axis=2, keepdims=True)
+    lb = np.linalg.norm(eb, axis=2, keepdims=True)
+    nrm = np.cross(ea, eb)
+    ln = np.linalg.norm(nrm, axis=2, keepdims=True)
+    ok = (la > 0) & (lb > 0) & (ln > 0)
+    one = np.where(ok, 1.0, 0.0)
+    wedge = one * np.cross(nrm / np.where(ok, ln, 1.0), ea / np.where(ok, la, 1.0) - eb / np.where(ok, lb, 1.0))
+    w = np.zeros((V, 3))
+    np.add.at(w, corner_v, wedge.reshape(-1, 3))
+    wl = np.linalg.norm(w, axis=1)
     out = vertex_pos.copy()
-    b = np.nonzero(boundary)[0]
+    b = np.nonzero((wl > SAMPLE_FULL_TURN) & np.isfinite(min_d))[0]
     # the shortest incident edge is at least 1.5x the shortest centroid distance
     step = SAMPLE_NUDGE * 1.5 * min_d[b]
-    out[b] += s[b] / np.linalg.norm(s[b], axis=1)[:, None] * step[:, None]
+    out[b] += w[b] / wl[b, None] * step[:, None]
     return out
 
 

@@ -149,6 +149,44 @@ def test_the_mesh_splits_vertices_on_the_line_and_the_hidden_part_reflects_nothi
     assert np.all((s[:, 0] < 1.1) | (s[:, 0] > 1.9) | (s[:, 1] < 1.3) | (s[:, 1] > 1.9))
 
 
+def _inside_an_incident_element(mesh):
+    """Whether every vertex's sample point lies in one of its own elements (barycentric
+    coordinates in that element's plane all >= 0)."""
+    pts = mesh.ref_points[mesh.vertex_point]
+    ok = np.zeros(mesh.n_vertices, bool)
+    for k in range(3):
+        v = mesh.element_vertices[:, k]
+        tri = pts[mesh.element_vertices]
+        a, b, c = tri[:, 0], tri[:, 1], tri[:, 2]
+        q = mesh.vertex_sample[v]
+        n = np.cross(b - a, c - a)
+        nn = np.einsum("ij,ij->i", n, n)
+        lam = [np.einsum("ij,ij->i", np.cross(y - x, q - x), n) / nn for x, y in ((b, c), (c, a), (a, b))]
+        np.logical_or.at(ok, v, (lam[0] >= 0) & (lam[1] >= 0) & (lam[2] >= 0))
+    return ok
+
+
+@pytest.mark.parametrize("lo, hi, h", [((1.1, 1.3), (1.9, 1.9), 0.25), ((0.44, 0.51), (1.57, 1.12), 0.4),
+                                       ((1.38, 1.35), (2.48, 2.25), 0.4), ((1.02, 1.14), (1.53, 2.32), 1.0),
+                                       ((0.9, 0.65), (1.33, 1.53), 0.4), ((1.05, 0.95), (1.95, 1.85), 1.0)])
+def test_every_vertex_is_sampled_inside_its_own_elements(lo, hi, h):
+    """A lit copy at a block's corner has three quarters of the floor around it: it is
+    sampled outside the block, inside one of its elements (meshing.sample_positions).
+    The mean direction to its elements' centroids, used before, pointed under the block
+    at one corner or more in the first five cases (a furniture room's box corner was
+    sampled in the dark, the box's corner vertex beside it came out 37 % too dark), and
+    vanished in the fifth (sampled on the corner itself); the sixth failed with the
+    directions weighted by the corners' angles."""
+    scene = _scene([_grid(0, 3, 0, 3, 0.0, 3), _quads(_box((*lo, 0.0), (*hi, 0.5)))])
+    mesh = build_receiver_mesh(scene, h)
+    ok = _inside_an_incident_element(mesh)
+    assert ok.all(), np.nonzero(~ok)[0]
+    lit = ~mesh.vertex_hidden & (mesh.vertex_face < 9)  # the floor's lit vertices
+    s = mesh.vertex_sample[lit]
+    out = (s[:, 0] < lo[0]) | (s[:, 0] > hi[0]) | (s[:, 1] < lo[1]) | (s[:, 1] > hi[1])
+    assert out.all()
+
+
 @pytest.mark.parametrize("n", [1, 5])
 def test_a_leg_through_the_floor_cuts_both_along_the_intersection(n):
     """A 0.3 x 0.2 leg from 0.2 m under a floor of n x n quads to 0.5 m above it: the floor

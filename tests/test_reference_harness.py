@@ -92,3 +92,47 @@ def test_radiance_keeps_the_energy_of_a_closed_room(rr):
     noise = math.sqrt(float(((absorb * weight * se[:, 1]) ** 2).sum()))
     # midpoint quadrature on 16 x 16 points a face: within 0.3 % (it is 0.7 % on 8 x 8)
     assert abs(absorbed / emitted - 1.0) < 0.003 + 3 * noise / emitted, (absorbed / emitted, noise / emitted)
+
+
+def _light_by_a_wall():
+    """A 2 x 2 m ceiling (z = 1, facing down) with a 0.5 m light tile flush in it against
+    the wall x = 0 (facing +x), and a second tile in the middle of the ceiling."""
+    from radiosity_usd.scene import scene_from_polygons
+
+    pts = np.array([[0, 0, 1], [2, 0, 1], [2, 2, 1], [0, 2, 1],  # ceiling
+                    [0, 0.5, 0.999999], [0.5, 0.5, 0.999999], [0.5, 1.0, 0.999999], [0, 1.0, 0.999999],  # light
+                    [1.2, 1.2, 0.999999], [1.6, 1.2, 0.999999], [1.6, 1.6, 0.999999], [1.2, 1.6, 0.999999],
+                    [0, 0, 0], [0, 2, 0], [0, 2, 1], [0, 0, 1]], float)  # wall
+    faces = [[0, 3, 2, 1], [4, 7, 6, 5], [8, 11, 10, 9], [12, 13, 14, 15]]
+    # a black ceiling: the wall's irradiance is the lights' alone
+    return scene_from_polygons(pts, faces, reflectance=[[0.0] * 3, [0.0] * 3, [0.0] * 3, [0.6] * 3],
+                               emission=[[0.0] * 3, [1.0] * 3, [1.0] * 3, [0.0] * 3])
+
+
+def test_radiance_misses_a_light_at_the_foot_of_a_wall_point_and_those_points_are_left_out(rr):
+    """benchmarks/accuracy.near_lights: on the wall 2.5e-5 m below the edge of a light that
+    touches it, the light's form factor is 0.5 (Baum, and the half-plane limit), but rtrace
+    sees almost none of it, within a standard error that does not show it; 1e-2 m lower it
+    agrees.  Such points are left out of the comparisons, points by the light in the
+    middle of the ceiling are not."""
+    import accuracy
+    from radiosity_usd.formfactors import analytic
+
+    scene = _light_by_a_wall()
+    lights = scene.points[[4, 7, 6, 5]], scene.points[[8, 11, 10, 9]]
+    n = np.array([[1.0, 0.0, 0.0]])
+    for depth, agrees in ((2.5e-5, False), (1e-2, True)):
+        p = np.array([[0.0, 0.75, 1.0 - depth]])
+        f = [analytic(p, n, q)[0] for q in lights]
+        assert depth > 1e-3 or f[0] == pytest.approx(0.5, rel=1e-3)
+        exact = math.pi * sum(f)  # irradiance from radiance 1: pi F, nothing in the way
+        e, se = rr.irradiance(scene, p, n, repeats=4096)
+        if agrees:
+            assert abs(e[0, 0] - exact) < 4 * se[0, 0] + 0.02 * exact
+        else:
+            assert e[0, 0] < 0.3 * exact and se[0, 0] < 0.1 * exact  # wrong, and confident
+    pts = np.array([[0.0, 0.75, 1.0 - 2.5e-5],  # the wall under the light's edge
+                    [2e-5, 1.0 + 2e-5, 1.0],  # the ceiling beside the wall and the light
+                    [1.2 - 2e-5, 1.4, 1.0],  # the ceiling beside the middle light
+                    [0.0, 0.75, 0.5]])  # the wall, far below
+    assert accuracy.near_lights(scene, pts).tolist() == [True, True, False, False]

@@ -28,12 +28,14 @@ from radiosity_usd.solve import solve  # noqa: E402
 
 STORE = accuracy.STORE
 
-#: (mean, p95) relative error of the default bake (docs/accuracy.md; box 0.92 %, 2.2 %;
-#: Cornell 0.99 %, 2.6 %; furniture room 2.9 %, 8.7 %, since the leaves' linear field; 3.5 %,
-#: 14.4 %; 2.0 %, 8.8 %; 3.1 %, 9.1 % since the contact lines; 3.9 %, 14.2 %; 3.2 %, 15.5 %;
-#: 7.5 %, 29 % before them; 7.5 %, 37 %; 4.9 %, 26 %; 9.0 %, 30 % when the values were
-#: stored), plus 15 % and a little for noise
-BOUNDS = {"box_on_floor": (0.011, 0.026), "cornell_premeshed": (0.012, 0.031), "furniture_room": (0.034, 0.101)}
+#: (mean, p95) relative error of the default bake (docs/accuracy.md): box 0.92 %, 2.5 %;
+#: Cornell 0.93 %, 2.4 %; furniture room 2.4 %, 6.3 %, against the values stored at the
+#: sample points of the commit after e6049ff (the sample points at corners); before, against
+#: the values stored with c93a30f's points: 0.92 %, 2.2 %; 0.99 %, 2.6 %; 2.9 %, 8.7 % with
+#: the leaves' linear field; 3.5 %, 14.4 %; 2.0 %, 8.8 %; 3.1 %, 9.1 % with the contact
+#: lines; 3.9 %, 14.2 %; 3.2 %, 15.5 %; 7.5 %, 29 % before them), plus 15 % and a little
+#: for noise
+BOUNDS = {"box_on_floor": (0.011, 0.029), "cornell_premeshed": (0.011, 0.028), "furniture_room": (0.028, 0.073)}
 
 pytestmark = pytest.mark.slow
 
@@ -41,13 +43,15 @@ pytestmark = pytest.mark.slow
 @pytest.mark.parametrize("name", sorted(BOUNDS))
 def test_the_default_bake_is_no_worse_than_when_the_reference_was_stored(name, tmp_path):
     ref = np.load(STORE / f"{name}.npz")
-    sol = solve(read_stage(accuracy.scene_file(name, tmp_path)), Settings())
+    scene = read_stage(accuracy.scene_file(name, tmp_path))
+    sol = solve(scene, Settings())
     # the same points: where the reference was computed, or (a point on a contact line, cut
     # since) its lit copy a hair beside it (accuracy.stored_vertices)
     v = accuracy.stored_vertices(sol.mesh, ref["points"], ref["faces"])
     assert np.all(np.linalg.norm(sol.mesh.vertex_sample[v] - ref["points"], axis=1) <= 1e-4 * 16)
     assert np.mean(sol.mesh.vertex_face[v] == ref["faces"]) > 0.98
-    lit, rel = accuracy.errors(sol.radiosity[v], ref["radiosity"], 0.05)
+    near = accuracy.near_lights(scene, ref["points"])  # where the reference is wrong
+    lit, rel = accuracy.errors(sol.radiosity[v], ref["radiosity"], 0.05, keep=~near)
     lr = ref["radiosity"] @ LUMINANCE
     spread = (ref["standard_error"] @ LUMINANCE)[lit] / lr[lit]
     assert spread.mean() < 0.02  # the stored reference is precise enough to tell
