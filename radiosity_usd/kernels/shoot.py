@@ -83,6 +83,18 @@ NEAR_FIELD_CONTACT = 2.0
 
 
 @njit
+def _near_radius(s, error, min_near, max_near):
+    """The normalised distance within which a shooter whose radiosity spreads by ``s``
+    (max - min over mean) misstates what a vertex gets by more than ``error``:
+    (s / (pi error))^(1/3), at least ``min_near`` where s is above ``error``, at most
+    ``max_near`` (:func:`node_near_field`, :func:`leaf_linear_field`)."""
+    r = (s / (math.pi * error)) ** (1.0 / 3.0)
+    if s > error:
+        r = max(r, min_near)
+    return min(r, max_near)
+
+
+@njit
 def node_near_field(node_start, node_stop, leaf_start, leaf_stop, elem_unshot, node_unshot_, lum, near2, error,
                     min_near, max_near, out):
     """``out[n]``: the squared normalised distance within which a vertex splits node n
@@ -109,11 +121,7 @@ def node_near_field(node_start, node_stop, leaf_start, leaf_stop, elem_unshot, n
                 y = lum[0] * elem_unshot[e, 0] + lum[1] * elem_unshot[e, 1] + lum[2] * elem_unshot[e, 2]
                 lo = min(lo, y)
                 hi = max(hi, y)
-            s = (hi - lo) / m
-            r = (s / (math.pi * error)) ** (1.0 / 3.0)
-            if s > error:
-                r = max(r, min_near)
-            r = min(r, max_near)
+            r = _near_radius((hi - lo) / m, error, min_near, max_near)
             r2 = max(r2, r * r)
         out[n] = r2
 
@@ -162,11 +170,7 @@ def leaf_linear_field(node_start, node_stop, node_child_count, node_leaf_start, 
                     lo = min(lo, y)
                     hi = max(hi, y)
                 if hi > lo:
-                    s = (hi - lo) / m
-                    r = (s / (math.pi * error)) ** (1.0 / 3.0)
-                    if s > error:
-                        r = max(r, min_near)
-                    r = min(r, max_near)
+                    r = _near_radius((hi - lo) / m, error, min_near, max_near)
                     r2 = r * r
         out[n] = r2
 
@@ -847,16 +851,12 @@ def gather_to_corners(elem_vertices, d_rad, elem_unshot, corner_unshot):
     """:func:`gather_to_elements`, and each element's corners' received radiosity added to
     their unshot radiosity ``corner_unshot`` (E, 3, 3): the element's linear field, whose
     mean is its unshot radiosity."""
+    gather_to_elements(elem_vertices, d_rad, elem_unshot)
     for e in range(elem_vertices.shape[0]):
         for k in range(3):
             v = elem_vertices[e, k]
             for ch in range(3):
                 corner_unshot[e, k, ch] += d_rad[v, ch]
-        a = elem_vertices[e, 0]
-        b = elem_vertices[e, 1]
-        c = elem_vertices[e, 2]
-        for ch in range(3):
-            elem_unshot[e, ch] += (d_rad[a, ch] + d_rad[b, ch] + d_rad[c, ch]) / 3.0
 
 
 @njit
