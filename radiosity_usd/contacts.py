@@ -95,13 +95,48 @@ def _edge_codes(tris):
 
 def _none():
     z = np.zeros(0, np.int64)
-    return z, np.zeros((0, 3)), np.zeros((0, 3)), z
+    return z, np.zeros((0, 3)), np.zeros((0, 3)), z, np.zeros((0, 2), np.int64)
+
+
+def _face_rows(scene, faces):
+    """(pair index, vertex id) of every vertex of ``faces`` (CSR rows expanded)."""
+    off = scene.face_offsets.astype(np.int64)
+    cnt = off[faces + 1] - off[faces]
+    row = np.repeat(np.arange(faces.size), cnt)
+    first = np.cumsum(cnt) - cnt
+    pos = off[faces][row] + np.arange(row.size) - first[row]
+    return row, scene.face_vertices.astype(np.int64)[pos], first, cnt
+
+
+def _side_extremes(scene, faces, n, d):
+    """(max, min) over each polygon ``faces[k]`` of its vertices' heights above the plane
+    n[k] . x = d[k]."""
+    row, vid, first, cnt = _face_rows(scene, faces)
+    h = np.einsum("ij,ij->i", scene.points[vid], n[row]) - d[row]
+    hmax = np.full(faces.size, -np.inf)
+    hmin = np.full(faces.size, np.inf)
+    np.maximum.at(hmax, row, h)
+    np.minimum.at(hmin, row, h)
+    return hmax, hmin
+
+
+def _face_planes(scene, fn, tol):
+    """Every face's plane offset (fn . x = d through its first vertex) and tolerance: a
+    point lies in the plane within ``tol`` plus the face's own thickness (a face the
+    reader split into planar triangles has its vertices off its Newell plane)."""
+    off = scene.face_offsets.astype(np.int64)
+    fv = scene.face_vertices.astype(np.int64)
+    plane_d = np.einsum("ij,ij->i", fn, scene.points[fv[np.minimum(off[:-1], fv.size - 1)]])
+    hmax, hmin = _side_extremes(scene, np.arange(scene.n_faces), fn, plane_d)
+    return plane_d, tol + np.maximum(np.maximum(hmax, -hmin), 0.0)
 
 
 def _contact_pairs(scene, tri_face, fn, tol):
-    """(face B, end p0, end p1, receiving face A) of every contact segment: an edge of B
-    lying in A's plane with B in front of A, or the section of B where it passes through
-    A's plane (and of A through B's)."""
+    """(face B, end p0, end p1, receiving face A, end ids) of every contact segment: an
+    edge of B lying in A's plane with B in front of A (its ends' point ids), or the
+    section of B where it passes through A's plane, and of A through B's (ids -1)."""
+    from .kernels.boxes import face_edge_pairs, plane_spans
+
     P = scene.points
     eface, ea, eb = _face_edges(scene)
     kinds = scene.face_kind
@@ -110,74 +145,57 @@ def _contact_pairs(scene, tri_face, fn, tol):
     recv_faces = np.unique(tri_face[kinds[tri_face] == FACE_KIND_SURFACE])
     if eface.size == 0 or recv_faces.size == 0:
         return _none()
-    # candidates by distance: samples along every edge against each receiving face's sphere
-    from scipy.spatial import cKDTree
-
-    L = np.linalg.norm(P[eb] - P[ea], axis=1)
-    step = max(float(np.median(L)), tol)
-    ns = np.maximum(1, np.ceil(L / step).astype(np.int64))
-    edge_of = np.repeat(np.arange(L.size), ns)
-    first = np.cumsum(ns) - ns
-    k = np.arange(edge_of.size) - first[edge_of]
-    u = (k + 0.5) / ns[edge_of]
-    samples = P[ea[edge_of]] + u[:, None] * (P[eb[edge_of]] - P[ea[edge_of]])
-    tree = cKDTree(samples)
     off = scene.face_offsets.astype(np.int64)
     fv = scene.face_vertices.astype(np.int64)
-    centre = np.empty((recv_faces.size, 3))
-    radius = np.empty(recv_faces.size)
-    for i, f in enumerate(recv_faces):
-        c = P[fv[off[f]:off[f + 1]]]
-        lo, hi = c.min(axis=0), c.max(axis=0)
-        centre[i] = 0.5 * (lo + hi)
-        radius[i] = 0.5 * np.linalg.norm(hi - lo)
-    hits = tree.query_ball_point(centre, radius + 0.5 * step * 1.01 + tol)
-    counts = np.array([len(h) for h in hits], np.int64)
-    if counts.sum() == 0:
-        return _none()
-    A = np.repeat(recv_faces, counts)
-    E = edge_of[np.concatenate([np.asarray(h, np.int64) for h in hits if len(h)])]
-    pair = np.unique(np.stack([A, E], 1), axis=0)
-    A, E = pair[:, 0], pair[:, 1]
+    row, vid, first, _cnt = _face_rows(scene, recv_faces)
+    lo = np.minimum.reduceat(P[vid], first, axis=0)
+    hi = np.maximum.reduceat(P[vid], first, axis=0)
+    plane_d, ftol = _face_planes(scene, fn, tol)
+    # candidates: (A, edge) with overlapping boxes, the edge in A's plane or through it
+    A, E, kind = face_edge_pairs(lo, hi, recv_faces, fn[recv_faces], plane_d[recv_faces], ftol[recv_faces],
+                                 P[ea], P[eb], eface, tol)
+    srt = np.lexsort((E, A))
+    A, E, kind = A[srt], E[srt], kind[srt]
     B = eface[E]
-    n = fn[A]
-    d = np.einsum("ij,ij->i", n, P[fv[off[A]]])
-    da = np.einsum("ij,ij->i", n, P[ea[E]]) - d
-    db = np.einsum("ij,ij->i", n, P[eb[E]]) - d
-    cross = ((da > tol) & (db < -tol)) | ((da < -tol) & (db > tol))
-    cross &= B != A
-    ok = (np.abs(da) < tol) & (np.abs(db) < tol) & (B != A)
-    ok &= np.abs(np.einsum("ij,ij->i", fn[B], n)) < COPLANAR_COS
+    cross = kind == 1
+    ok = (kind == 0) & (np.abs(np.einsum("ij,ij->i", fn[B], fn[A])) < COPLANAR_COS)
     cA, cB = A[cross], B[cross]
-    A, E, B, n, d = A[ok], E[ok], B[ok], n[ok], d[ok]
+    A, E, B = A[ok], E[ok], B[ok]
     # B stands on A's front (either side of a double-sided A)
-    front = np.zeros(A.size, bool)
-    for i in range(A.size):
-        h = P[fv[off[B[i]]:off[B[i] + 1]]] @ n[i] - d[i]
-        front[i] = h.max() > tol or (scene.face_double_sided[A[i]] and h.min() < -tol)
+    hmax, hmin = _side_extremes(scene, B, fn[A], plane_d[A])
+    front = (hmax > ftol[A]) | (scene.face_double_sided[A] & (hmin < -ftol[A]))
     out_B, out_A = [B[front]], [A[front]]
     out_p0, out_p1 = [P[ea[E[front]]]], [P[eb[E[front]]]]
+    out_ids = [np.stack([ea[E[front]], eb[E[front]]], 1)]
     # intersections: B passes through A's plane; A gets B's section, and B (when it
-    # receives) gets A's, so that both are cut along the line where they cross
-    pairs = set()
-
-    def straddles(f, g):  # face f has vertices strictly on both sides of face g's plane
-        h = P[fv[off[f]:off[f + 1]]] @ fn[g] - float(fn[g] @ P[fv[off[g]]])
-        return h.max() > tol and h.min() < -tol
-
-    for a, b in set(zip(cA.tolist(), cB.tolist())):
-        if not straddles(a, b):  # b only touches a's plane from one side, or a ends on b's
-            continue
-        pairs.add((a, b))
-        if kinds[b] == FACE_KIND_SURFACE and kinds[a] in (FACE_KIND_SURFACE, FACE_KIND_OCCLUDER):
-            pairs.add((b, a))
-    for a, b in sorted(pairs):
-        for q0, q1 in _sections(P[fv[off[b]:off[b + 1]]], fn[a], float(fn[a] @ P[fv[off[a]]]), fn[b], tol):
-            out_A.append(np.array([a]))
-            out_B.append(np.array([b]))
-            out_p0.append(q0[None])
-            out_p1.append(q1[None])
-    return (np.concatenate(out_B), np.concatenate(out_p0), np.concatenate(out_p1), np.concatenate(out_A))
+    # receives) gets A's, so that both are cut along the line where they cross.  Only
+    # pairs that straddle each other's planes and whose sections overlap on the line
+    # the planes share, by more than a point, cross (a's section with b's plane, b's
+    # with a's; neighbours in a curved mesh meet at a shared vertex).
+    if cA.size:
+        pr = np.unique(np.stack([cA, cB], 1), axis=0)
+        a, b = pr[:, 0], pr[:, 1]
+        amax, amin = _side_extremes(scene, a, fn[b], plane_d[b])
+        sel = (amax > ftol[b]) & (amin < -ftol[b])  # b only touches a's plane from one side, or a ends on b's
+        a, b = a[sel], b[sel]
+        u = np.cross(fn[a], fn[b])
+        u /= np.maximum(np.linalg.norm(u, axis=1), 1e-300)[:, None]
+        lo_a, hi_a = plane_spans(off, fv, P, a, fn[b], plane_d[b], u, ftol[b])
+        lo_b, hi_b = plane_spans(off, fv, P, b, fn[a], plane_d[a], u, ftol[a])
+        meet = np.minimum(hi_a, hi_b) - np.maximum(lo_a, lo_b) > tol  # not at one point (a shared vertex)
+        pairs = set(zip(a[meet].tolist(), b[meet].tolist()))
+        for x, y in list(pairs):
+            if kinds[y] == FACE_KIND_SURFACE and kinds[x] in (FACE_KIND_SURFACE, FACE_KIND_OCCLUDER):
+                pairs.add((y, x))
+        for x, y in sorted(pairs):
+            for q0, q1 in _sections(P[fv[off[y]:off[y + 1]]], fn[x], float(plane_d[x]), fn[y], float(ftol[x])):
+                out_A.append(np.array([x]))
+                out_B.append(np.array([y]))
+                out_p0.append(q0[None])
+                out_p1.append(q1[None])
+                out_ids.append(np.full((1, 2), -1, np.int64))
+    return (np.concatenate(out_B), np.concatenate(out_p0), np.concatenate(out_p1), np.concatenate(out_A),
+            np.concatenate(out_ids))
 
 
 def _sections(poly, n, d, n_poly, tol):
@@ -285,6 +303,115 @@ def _seg_param(p, s0, s1):
     return u, math.hypot(rx - uc * dx, ry - uc * dy)
 
 
+def _pair_keys(face_a, code_a, face_b, code_b):
+    """Dense int64 keys of (face, edge code) pairs, comparable across the two sets."""
+    _, inv = np.unique(np.concatenate([code_a, code_b]), return_inverse=True)
+    nc = int(inv.max()) + 1 if inv.size else 1
+    key = np.concatenate([face_a, face_b]).astype(np.int64) * nc + inv
+    return key[:code_a.size], key[code_a.size:]
+
+
+def _along_own_edges(scene, points, tris, tri_face, A, B, ids, tol):
+    """The segments that are edges of their receiving face's own polygon (same point
+    ids), and the element edges along them: (mask over segments, element edge codes,
+    their B).  The element edges along a polygon edge are the face's boundary edges
+    whose ends both lie on it."""
+    no = np.zeros(A.size, bool), np.zeros(0, np.int64), np.zeros(0, np.int64)
+    seg = np.nonzero(ids[:, 0] >= 0)[0]
+    if seg.size == 0:
+        return no
+    pface, pa, pb = _face_edges(scene)
+    pcode = np.minimum(pa, pb) * (1 << 32) + np.maximum(pa, pb)
+    lo, hi = np.minimum(ids[seg, 0], ids[seg, 1]), np.maximum(ids[seg, 0], ids[seg, 1])
+    kp, kq = _pair_keys(pface, pcode, A[seg], lo * (1 << 32) + hi)
+    seg = seg[np.isin(kq, kp)]
+    own = np.zeros(A.size, bool)
+    own[seg] = True
+    if seg.size == 0:
+        return no
+    # boundary element edges of the faces concerned: those of one triangle of the face
+    sel = np.nonzero(np.isin(tri_face, A[seg]))[0]
+    ec = _edge_codes(tris[sel]).reshape(-1)
+    ef = np.repeat(tri_face[sel], 3)
+    key, _ = _pair_keys(ef, ec, np.zeros(0, np.int64), np.zeros(0, np.int64))
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    bnd = cnt[inv] == 1
+    ec, ef = ec[bnd], ef[bnd]
+    o = np.argsort(ef, kind="stable")
+    ec, ef = ec[o], ef[o]
+    first = np.searchsorted(ef, A[seg], side="left")
+    n = np.searchsorted(ef, A[seg], side="right") - first
+    k = np.repeat(seg, n)
+    e = np.repeat(first - np.cumsum(n) + n, n) + np.arange(int(n.sum()))
+    e_lo, e_hi = ec[e] >> 32, ec[e] & 0xFFFFFFFF
+    p0, p1 = points[ids[k, 0]], points[ids[k, 1]]
+    d = p1 - p0
+    ll = np.maximum(np.einsum("ij,ij->i", d, d), 1e-300)
+    on = np.ones(k.size, bool)
+    for q in (points[e_lo], points[e_hi]):
+        t = np.einsum("ij,ij->i", q - p0, d) / ll
+        r = q - p0 - t[:, None] * d
+        on &= (np.einsum("ij,ij->i", r, r) <= tol * tol) & (t * np.sqrt(ll) >= -tol) & ((1 - t) * np.sqrt(ll) >= -tol)
+    return own, ec[e[on]], B[k[on]]
+
+
+def _frames(n):
+    """:func:`_frame` of every row of ``n``."""
+    a = np.where((np.abs(n[:, 0]) < 0.9)[:, None], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+    e1 = np.cross(n, a)
+    e1 /= np.linalg.norm(e1, axis=1)[:, None]
+    return e1, np.cross(n, e1)
+
+
+def _meets_face(scene, fn, A, p0, p1, tol):
+    """Whether segment p0 -> p1, seen in face A's plane, runs through one of A's
+    triangles or along one of its edges (within ``tol``) over more than ``tol`` of its
+    length; a segment that only touches A at a point (a neighbour's edge leaving A's
+    corner) cuts nothing."""
+    tf = scene.triangle_face.astype(np.int64)
+    o = np.argsort(tf, kind="stable")
+    first = np.searchsorted(tf[o], A, side="left")
+    n = np.searchsorted(tf[o], A, side="right") - first
+    k = np.repeat(np.arange(A.size), n)
+    t = o[np.repeat(first - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
+    e1, e2 = _frames(fn[A])
+    e1, e2 = e1[k], e2[k]
+
+    def to2(x):
+        return np.stack([np.einsum("ij,ij->i", x, e1), np.einsum("ij,ij->i", x, e2)], 1)
+
+    q0, q1 = to2(p0[k]), to2(p1[k])
+    c = [to2(scene.points[scene.triangles[t, j]]) for j in range(3)]
+    area = (c[1][:, 0] - c[0][:, 0]) * (c[2][:, 1] - c[0][:, 1]) - (c[2][:, 0] - c[0][:, 0]) * (c[1][:, 1] - c[0][:, 1])
+    sgn = np.where(area < 0, -1.0, 1.0)
+    d = q1 - q0
+    length = np.linalg.norm(d, axis=1)
+    lo, hi = np.zeros(k.size), np.ones(k.size)
+    along = np.zeros(k.size, bool)
+    for j in range(3):
+        a, b = c[j], c[(j + 1) % 3]
+        ab = b - a
+        lab = np.maximum(np.linalg.norm(ab, axis=1), 1e-300)
+        m = sgn[:, None] * np.stack([-ab[:, 1], ab[:, 0]], 1) / lab[:, None]  # inward unit normal
+        # inside the triangle itself: m . (q0 + t d - a) >= 0
+        f0 = np.einsum("ij,ij->i", m, q0 - a)
+        fd = np.einsum("ij,ij->i", m, d)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = -f0 / fd
+        lo = np.where(fd > 0, np.maximum(lo, r), lo)
+        hi = np.where(fd < 0, np.minimum(hi, r), hi)
+        hi = np.where((fd == 0) & (f0 < 0), -1.0, hi)
+        # or along this edge: both ends within tol of its line, overlapping it by > tol
+        u = ab / lab[:, None]
+        s0, s1 = np.einsum("ij,ij->i", q0 - a, u), np.einsum("ij,ij->i", q1 - a, u)
+        near = (np.abs(f0) <= tol) & (np.abs(f0 + fd) <= tol)
+        along |= near & (np.minimum(np.maximum(s0, s1), lab) - np.maximum(np.minimum(s0, s1), 0.0) > tol)
+    hit = ((hi - lo) * length > tol) | along
+    out = np.zeros(A.size, bool)
+    out[k[hit]] = True
+    return out
+
+
 def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.ndarray,
                  tri_face: np.ndarray) -> ContactCut:
     """The triangulation ``tris`` (of faces ``tri_face``, over ``points`` / ``local``, which
@@ -296,10 +423,15 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
     diag = scene.scene_diagonal() or 1.0
     tol = CONTACT_TOL * diag
     fn = face_normals(scene.points, scene.face_offsets, scene.face_vertices)
-    B, sa, sb, A = _contact_pairs(scene, tri_face, fn, tol)
+    B, sa, sb, A, ids = _contact_pairs(scene, tri_face, fn, tol)
     src = np.arange(tris.shape[0])
     if A.size == 0:
         return ContactCut(points, local, tris, tri_face, np.zeros(tris.shape[0], bool), src)
+    # a segment on an edge of A's own polygon (a neighbour of A standing on its front)
+    # cuts nothing: it only tells the element edges along it which side B is on
+    own, own_code, own_B = _along_own_edges(scene, points, tris, tri_face, A, B, ids, tol)
+    todo = np.nonzero(~own)[0]
+    todo = todo[_meets_face(scene, fn, A[todo], sa[todo], sb[todo], tol)]
     pts = _Points(points, local, tol)
     # triangles of each receiving face, and their boxes
     order = np.argsort(tri_face, kind="stable")
@@ -311,7 +443,7 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
     inner: dict[int, list[tuple[int, int, int]]] = {}
     along: dict[tuple[int, int], list[int]] = {}
     frames = {}
-    for k in range(A.size):
+    for k in todo:
         f = int(A[k])
         if f not in frames:
             o = scene.points[scene.face_vertices[scene.face_offsets[f]]]
@@ -433,7 +565,10 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
     out_face = np.concatenate([tri_face[keep]] + new_face) if new_face else tri_face
     out_src = np.concatenate([src[keep]] + [np.full(len(x), t) for t, x in zip(drop, new_tris)]) if new_tris else src
     points, local = pts.arrays()
-    hidden = _hidden(scene, points, out_tris, out_face, fn, along)
+    acode = np.array([(lo << 32) + hi for (lo, hi), bs in along.items() for _ in bs], np.int64)
+    aB = np.array([b for bs in along.values() for b in bs], np.int64)
+    hidden = _hidden(scene, points, out_tris, out_face, fn, _face_planes(scene, fn, tol)[1],
+                     np.concatenate([own_code, acode]), np.concatenate([own_B, aB]))
     return ContactCut(points, local, out_tris, out_face, hidden, out_src)
 
 
@@ -489,35 +624,36 @@ def _retriangulate(pts, tri, n, pieces, tol):
     return np.array(out, np.int64)
 
 
-def _hidden(scene, points, tris, tri_face, fn, along):
-    """Triangles under a surface standing on their face (module doc)."""
+def _hidden(scene, points, tris, tri_face, fn, ftol, acode, aB):
+    """Triangles under a surface standing on their face (module doc); ``acode`` are the
+    element edges on contact segments, ``aB`` the segments' faces B.  A triangle whose
+    centre lies within B's plane tolerance ``ftol`` (a nearly coplanar neighbour) is
+    evidence of neither side."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     T = tris.shape[0]
-    if T == 0 or not along:
+    if T == 0 or acode.size == 0:
         return np.zeros(T, bool)
     code = _edge_codes(tris).reshape(-1)
     lo, hi = code >> 32, code & 0xFFFFFFFF
     tri_of = np.repeat(np.arange(T), 3)
-    akeys = np.array(list(along), np.int64)
-    acode = akeys[:, 0] * (1 << 32) + akeys[:, 1]
     on_seg = np.isin(code, acode)
     # evidence: which side of each segment's face a triangle with an edge on it lies
     cen = points[tris].mean(axis=1)
-    behind = np.zeros(T, np.int64)
-    front = np.zeros(T, np.int64)
+    o = np.argsort(acode, kind="stable")
+    acode, aB = acode[o], aB[o]
     idx = np.nonzero(on_seg)[0]
-    amap = {int(c): along[(int(k[0]), int(k[1]))] for c, k in zip(acode, akeys)}
-    for e in idx:
-        t = tri_of[e]
-        mid = 0.5 * (points[lo[e]] + points[hi[e]])
-        for Bf in amap[int(code[e])]:
-            s = (cen[t] - mid) @ fn[Bf]
-            if scene.face_double_sided[Bf] or s > 0:
-                front[t] += 1
-            elif s < 0:
-                behind[t] += 1
+    first = np.searchsorted(acode, code[idx], side="left")
+    n = np.searchsorted(acode, code[idx], side="right") - first
+    e = np.repeat(idx, n)
+    Bf = aB[np.repeat(first - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
+    t = tri_of[e]
+    mid = 0.5 * (points[lo[e]] + points[hi[e]])
+    side = np.einsum("ij,ij->i", cen[t] - mid, fn[Bf])
+    two = scene.face_double_sided[Bf]
+    front = np.bincount(t, weights=(two | (side > ftol[Bf])), minlength=T)
+    behind = np.bincount(t, weights=(~two & (side < -ftol[Bf])), minlength=T)
     # regions: coplanar triangles joined by edges not on a segment
     srt = np.argsort(code, kind="stable")
     c_s = code[srt]

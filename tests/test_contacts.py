@@ -249,3 +249,35 @@ def test_every_method_hides_the_footprint_and_says_so(method):
             floor_lit = ~hv & (m.vertex_face < 4)
             assert hv.any() and np.all(sol.radiosity[hv] == 0)
             assert np.mean(sol.radiosity[floor_lit, 0] > 0) > 0.9
+
+
+def test_a_box_welded_to_a_floor_that_goes_on_under_it_hides_the_floor_quad_under_it():
+    """The box's sides share the floor's points (a modeller's merged mesh) and the floor
+    quad under it is still there: its sides' bottom edges are edges of the floor's own
+    quads, so nothing is cut, and the quad under the box is hidden, the others are not."""
+    fp, ff = _grid(0, 3, 0, 3, 0.0, 3)  # point (i, j) is 4 j + i; quad (1, 1) is face 4
+    top = np.array([[1, 1, 0.5], [2, 1, 0.5], [2, 2, 0.5], [1, 2, 0.5]], float)  # 16..19
+    sides = [[5, 6, 17, 16], [6, 10, 18, 17], [10, 9, 19, 18], [9, 5, 16, 19], [16, 17, 18, 19]]
+    scene = scene_from_polygons(np.concatenate([fp, top]), ff + sides)
+    cut = cut_contacts(scene, scene.points, scene.local_points, scene.triangles, scene.triangle_face)
+    assert cut.points.shape[0] == scene.points.shape[0]
+    assert np.array_equal(np.sort(cut.triangles, axis=1), np.sort(scene.triangles, axis=1))
+    floor = cut.triangle_face < 9
+    assert np.array_equal(cut.triangle_hidden[floor], cut.triangle_face[floor] == 4)
+    assert not cut.triangle_hidden[~floor].any()
+
+
+def test_a_slightly_non_planar_bowl_is_neither_cut_nor_hidden():
+    """A bowl of 10 x 10 quads whose corners are off their quads' planes by up to 1e-5 m
+    (as exported curved meshes are): neighbours meet at shared edges and vertices only, so
+    the cut adds no point and hides nothing."""
+    rng = np.random.default_rng(0)
+    xs = np.linspace(-1, 1, 11)
+    pts = np.array([[x, y, 0.05 * (x * x + y * y)] for y in xs for x in xs])
+    pts[:, 2] += rng.uniform(-1e-5, 1e-5, pts.shape[0])
+    faces = [[j * 11 + i, j * 11 + i + 1, (j + 1) * 11 + i + 1, (j + 1) * 11 + i] for j in range(10) for i in range(10)]
+    scene = scene_from_polygons(pts, faces)
+    cut = cut_contacts(scene, scene.points, scene.local_points, scene.triangles, scene.triangle_face)
+    assert cut.points.shape[0] == scene.points.shape[0]
+    assert cut.triangles.shape[0] == scene.triangles.shape[0]
+    assert not cut.triangle_hidden.any()
