@@ -67,12 +67,16 @@ class ContactCut:
     triangle_source: np.ndarray  # (T',) int64 the input triangle each lies in
 
 
+def _cross(a, b):
+    return np.array([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
 def _frame(n):
     """Two unit vectors spanning the plane of unit normal ``n`` (right-handed with it)."""
     a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    e1 = np.cross(n, a)
-    e1 /= np.linalg.norm(e1)
-    return e1, np.cross(n, e1)
+    e1 = _cross(n, a)
+    e1 /= math.sqrt(float(e1 @ e1))
+    return e1, _cross(n, e1)
 
 
 def _face_edges(scene: Scene):
@@ -115,8 +119,10 @@ def _side_extremes(scene, faces, n, d):
     h = np.einsum("ij,ij->i", scene.points[vid], n[row]) - d[row]
     hmax = np.full(faces.size, -np.inf)
     hmin = np.full(faces.size, np.inf)
-    np.maximum.at(hmax, row, h)
-    np.minimum.at(hmin, row, h)
+    some = cnt > 0
+    if h.size:
+        hmax[some] = np.maximum.reduceat(h, first[some])
+        hmin[some] = np.minimum.reduceat(h, first[some])
     return hmax, hmin
 
 
@@ -152,8 +158,19 @@ def _contact_pairs(scene, tri_face, fn, tol):
     hi = np.maximum.reduceat(P[vid], first, axis=0)
     plane_d, ftol = _face_planes(scene, fn, tol)
     # candidates: (A, edge) with overlapping boxes, the edge in A's plane or through it
-    A, E, kind = face_edge_pairs(lo, hi, recv_faces, fn[recv_faces], plane_d[recv_faces], ftol[recv_faces],
-                                 P[ea], P[eb], eface, tol)
+    # each undirected edge is walked once, then paired with each face it belongs to
+    code = np.minimum(ea, eb) * (1 << 32) + np.maximum(ea, eb)
+    uniq, first_of, group = np.unique(code, return_index=True, return_inverse=True)
+    A, G, kind = face_edge_pairs(lo, hi, recv_faces, fn[recv_faces], plane_d[recv_faces], ftol[recv_faces],
+                                 P[ea[first_of]], P[eb[first_of]], tol)
+    member = np.argsort(group, kind="stable")
+    g_start = np.searchsorted(group[member], np.arange(uniq.size + 1))
+    n = g_start[G + 1] - g_start[G]
+    rep = np.repeat(np.arange(G.size), n)
+    E = member[np.repeat(g_start[G] - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
+    A, kind = A[rep], kind[rep]
+    mine = eface[E] != A
+    A, E, kind = A[mine], E[mine], kind[mine]
     srt = np.lexsort((E, A))
     A, E, kind = A[srt], E[srt], kind[srt]
     B = eface[E]
@@ -579,10 +596,14 @@ def _retriangulate(pts, tri, n, pieces, tol):
 
     e1, e2 = _frame(n)
     o = pts.xyz(int(tri[0]))
+    known: dict[int, tuple[float, float]] = {}
 
     def to2(i):
-        r = pts.xyz(i) - o
-        return (float(r @ e1), float(r @ e2))
+        c = known.get(i)
+        if c is None:
+            r = pts.xyz(i) - o
+            c = known[i] = (float(r @ e1), float(r @ e2))
+        return c
 
     ring = []
     for j in range(3):
@@ -594,15 +615,24 @@ def _retriangulate(pts, tri, n, pieces, tol):
     coord = {}
     for i in ring + [p for pc in pieces for p in pc[:2]]:
         coord.setdefault(to2(i), i)
-    lines = [(to2(ring[q]), to2(ring[(q + 1) % len(ring)])) for q in range(len(ring))]
-    lines += [(to2(a), to2(b)) for a, b, _B in pieces]
-    noded = shapely.union_all(shapely.MultiLineString(lines))
-    polys = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
-    area0 = abs(shapely.Polygon([to2(i) for i in ring]).area)
+    outline = shapely.Polygon([to2(i) for i in ring])
+    area0 = abs(outline.area)
+    parts = None
+    if not pieces:  # only points on its edges: the outline is the one polygon
+        try:
+            parts = [shapely.get_parts(shapely.constrained_delaunay_triangles(outline))]
+        except shapely.errors.GEOSException:  # a degenerate ring; noding cleans it
+            parts = None
+    if parts is None:
+        lines = [(to2(ring[q]), to2(ring[(q + 1) % len(ring)])) for q in range(len(ring))]
+        lines += [(to2(a), to2(b)) for a, b, _B in pieces]
+        noded = shapely.union_all(shapely.MultiLineString(lines))
+        polys = shapely.get_parts(shapely.polygonize(shapely.get_parts(noded)))
+        parts = [shapely.get_parts(shapely.constrained_delaunay_triangles(poly)) for poly in polys]
     out = []
     total = 0.0
-    for poly in polys:
-        for tr in shapely.get_parts(shapely.constrained_delaunay_triangles(poly)):
+    for tris2 in parts:
+        for tr in tris2:
             c = list(tr.exterior.coords)[:3]
             ids = []
             for xy in c:

@@ -717,7 +717,7 @@ def assemble_mesh(scene: Scene, fo: Forest, crease_angle_deg: float = 20.0) -> R
         patch_node_stop=np.array(p_ne, np.int32),
         patch_leaf_start=np.array(p_ls, np.int32),
         patch_leaf_stop=np.array(p_le, np.int32),
-        patch_roots=[_roots_in_range(int(s), int(e), subtree) for s, e in zip(p_ns, p_ne)],
+        patch_roots=_roots_in_ranges(np.array(p_ns, np.int64), np.array(p_ne, np.int64), subtree),
         element_raw=node_raw[leaf_nodes].astype(np.int64),
         element_hidden=elem_hidden,
         vertex_hidden=vertex_hidden,
@@ -810,6 +810,21 @@ def _roots_in_range(s: int, e: int, subtree: np.ndarray) -> np.ndarray:
         roots.append(n)
         n += int(subtree[n])
     return np.array(roots, np.int32)
+
+
+def _roots_in_ranges(starts: np.ndarray, stops: np.ndarray, subtree: np.ndarray) -> list[np.ndarray]:
+    """:func:`_roots_in_range` of every range (whole trees each): in pre-order a node is
+    a root when no earlier node's subtree reaches it."""
+    n = subtree.shape[0]
+    if n == 0:
+        return [np.zeros(0, np.int32) for _ in starts]
+    ends = np.arange(n) + subtree.astype(np.int64)
+    reach = np.maximum.accumulate(ends)
+    is_root = np.ones(n, bool)
+    is_root[1:] = np.arange(1, n) >= reach[:-1]
+    roots = np.nonzero(is_root)[0].astype(np.int32)
+    a, b = np.searchsorted(roots, starts), np.searchsorted(roots, stops)
+    return [roots[i:j] for i, j in zip(a.tolist(), b.tolist())]
 
 
 def _split_vertices(scene, elem_tri, elem_face, elem_side, fn, crease_angle_deg, elem_hidden=None):

@@ -9,12 +9,12 @@ import pytest
 from radiosity_usd.kernels.boxes import build_box_tree, face_edge_pairs, plane_spans
 
 
-def _naive_pairs(lo, hi, faces, normal, offset, ftol, a, b, edge_face, tol):
+def _naive_pairs(lo, hi, faces, normal, offset, ftol, a, b, tol):
     out = []
     for j in range(a.shape[0]):
         elo, ehi = np.minimum(a[j], b[j]) - tol, np.maximum(a[j], b[j]) + tol
         for i in range(lo.shape[0]):
-            if faces[i] == edge_face[j] or np.any(lo[i] > ehi) or np.any(hi[i] < elo):
+            if np.any(lo[i] > ehi) or np.any(hi[i] < elo):
                 continue
             da, db = normal[i] @ a[j] - offset[i], normal[i] @ b[j] - offset[i]
             if abs(da) < ftol[i] and abs(db) < ftol[i]:
@@ -41,7 +41,6 @@ def test_face_edge_pairs_are_the_naive_all_pairs_test(seed):
     faces = rng.permutation(n) + 5
     a = rng.uniform(0, 10, (m, 3))
     b = a + rng.normal(scale=0.7, size=(m, 3))
-    edge_face = rng.integers(0, n + 5, m)
     # a third of the edges lie in the plane of a face near them
     k = rng.integers(0, n, m // 3)
     for j, i in enumerate(k):
@@ -49,9 +48,9 @@ def test_face_edge_pairs_are_the_naive_all_pairs_test(seed):
         t1 /= np.linalg.norm(t1)
         a[j] = c[i] + rng.uniform(-0.5, 0.5) * t1
         b[j] = a[j] + rng.uniform(0.1, 1.0) * np.cross(normal[i], t1)
-    pf, pe, pk = face_edge_pairs(lo, hi, faces, normal, offset, ftol, a, b, edge_face, tol)
+    pf, pe, pk = face_edge_pairs(lo, hi, faces, normal, offset, ftol, a, b, tol)
     got = sorted(zip(pf.tolist(), pe.tolist(), pk.tolist()))
-    want = _naive_pairs(lo, hi, faces, normal, offset, ftol, a, b, edge_face, tol)
+    want = _naive_pairs(lo, hi, faces, normal, offset, ftol, a, b, tol)
     assert len(want) > 100 and sum(1 for w in want if w[2] == 0) > 50
     assert got == [(int(f), int(j), int(q)) for f, j, q in want]
     assert np.all(np.diff(pe) >= 0)  # edges in order

@@ -74,7 +74,7 @@ def build_box_tree(lo, hi):
 
 
 @njit
-def _edge_pairs(j, a, b, edge_face, face_lo, face_hi, faces, normal, offset, face_tol, order, node_lo, node_hi, node_first,
+def _edge_pairs(j, a, b, face_lo, face_hi, faces, normal, offset, face_tol, order, node_lo, node_hi, node_first,
                 node_count, node_left, tol, out_face, out_kind, base, count_only):
     """The walk for edge j (ends a, b): the faces whose box overlaps the edge's and
     whose plane holds both ends (kind 0) or separates them strictly (kind 1)."""
@@ -102,8 +102,6 @@ def _edge_pairs(j, a, b, edge_face, face_lo, face_hi, faces, normal, offset, fac
         for q in range(node_first[nd], node_first[nd] + node_count[nd]):
             i = order[q]
             f = faces[i]
-            if f == edge_face[j]:
-                continue
             if (face_lo[i, 0] > ehi[0] or face_lo[i, 1] > ehi[1] or face_lo[i, 2] > ehi[2]
                     or face_hi[i, 0] < elo[0] or face_hi[i, 1] < elo[1] or face_hi[i, 2] < elo[2]):
                 continue
@@ -125,10 +123,10 @@ def _edge_pairs(j, a, b, edge_face, face_lo, face_hi, faces, normal, offset, fac
 
 
 @pjit
-def face_edge_pairs(face_lo, face_hi, faces, normal, offset, face_tol, edge_a, edge_b, edge_face, tol):
+def face_edge_pairs(face_lo, face_hi, faces, normal, offset, face_tol, edge_a, edge_b, tol):
     """Every (face, edge) pair with overlapping boxes (widened by ``tol``) whose face
     plane (``normal`` . x = ``offset``) holds the edge (kind 0: both ends within the
-    face's ``face_tol``) or cuts it strictly (kind 1); the edge's own face is left out.  ``faces`` are the face ids of the boxes.
+    face's ``face_tol``) or cuts it strictly (kind 1); the edge's own faces among them.  ``faces`` are the face ids of the boxes.
     Returns (pair_face, pair_edge, pair_kind), edges in order."""
     order, node_lo, node_hi, node_first, node_count, node_left = build_box_tree(face_lo, face_hi)
     m = edge_a.shape[0]
@@ -138,7 +136,7 @@ def face_edge_pairs(face_lo, face_hi, faces, normal, offset, face_tol, edge_a, e
     if faces.shape[0] == 0:
         return dummy_i, dummy_i, dummy_k
     for j in prange(m):
-        counts[j] = _edge_pairs(j, edge_a[j], edge_b[j], edge_face, face_lo, face_hi, faces, normal, offset, face_tol, order,
+        counts[j] = _edge_pairs(j, edge_a[j], edge_b[j], face_lo, face_hi, faces, normal, offset, face_tol, order,
                                 node_lo, node_hi, node_first, node_count, node_left, tol, dummy_i, dummy_k, 0, True)
     start = np.zeros(m + 1, np.int64)
     for j in range(m):
@@ -147,7 +145,7 @@ def face_edge_pairs(face_lo, face_hi, faces, normal, offset, face_tol, edge_a, e
     pk = np.empty(start[m], np.int8)
     pe = np.empty(start[m], np.int64)
     for j in prange(m):
-        _edge_pairs(j, edge_a[j], edge_b[j], edge_face, face_lo, face_hi, faces, normal, offset, face_tol, order, node_lo,
+        _edge_pairs(j, edge_a[j], edge_b[j], face_lo, face_hi, faces, normal, offset, face_tol, order, node_lo,
                     node_hi, node_first, node_count, node_left, tol, pf, pk, start[j], False)
         for q in range(start[j], start[j + 1]):
             pe[q] = j
