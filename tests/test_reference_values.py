@@ -40,6 +40,30 @@ BOUNDS = {"box_on_floor": (0.011, 0.029), "cornell_premeshed": (0.011, 0.028), "
 pytestmark = pytest.mark.slow
 
 
+def _errors(name, scene, settings):
+    """(solution, relative errors at the lit stored points) of a bake of ``scene``."""
+    ref = np.load(STORE / f"{name}.npz")
+    sol = solve(scene, settings)
+    v = accuracy.stored_vertices(sol.mesh, ref["points"], ref["faces"])
+    near = accuracy.near_lights(scene, ref["points"])
+    _lit, rel = accuracy.errors(sol.radiosity[v], ref["radiosity"], 0.05, keep=~near)
+    return sol, rel
+
+
+@pytest.mark.parametrize("name", sorted(BOUNDS))
+def test_halving_the_max_edge_lowers_the_error(name, tmp_path):
+    """Half the default max edge bakes in two levels (the bounced light on the default
+    edge's mesh); it is closer to the independent reference than the default bake
+    (docs/accuracy.md: box 0.92 -> 0.80 %, Cornell 0.93 -> 0.92 %, furniture room 2.38 ->
+    2.17 %; with uniform coarse elements it was 2.07, 1.30 and 2.78 %)."""
+    scene = read_stage(accuracy.scene_file(name, tmp_path))
+    edge = Settings().resolved(scene).max_edge
+    _, rel_default = _errors(name, scene, Settings())
+    half, rel_half = _errors(name, scene, Settings(max_edge=0.5 * edge))
+    assert half.stats.get("two_level")
+    assert rel_half.mean() < rel_default.mean(), (rel_half.mean(), rel_default.mean())
+
+
 @pytest.mark.parametrize("name", sorted(BOUNDS))
 def test_the_default_bake_is_no_worse_than_when_the_reference_was_stored(name, tmp_path):
     ref = np.load(STORE / f"{name}.npz")

@@ -14,7 +14,8 @@ from radiosity_usd.accel import build_occluders
 from radiosity_usd.settings import Settings, two_level
 from radiosity_usd.solve import solve
 from radiosity_usd.solve.hybrid import shoot_progressive
-from radiosity_usd.solve.twolevel import coarse_elements, interpolate, interpolation, light_schedule, transfer_unshot
+from radiosity_usd.solve.twolevel import (coarse_corner_unshot, coarse_elements, interpolate, interpolation,
+                                          light_schedule, transfer_unshot)
 from test_solver import blocker_room, box_scene
 
 
@@ -275,3 +276,31 @@ def test_a_scene_that_emits_nothing_builds_no_occluder_tree():
     sol = solve(scene, Settings(max_edge=0.3))
     assert sol.stats["occluder_triangles"] == 0 and sol.stats["shots"] == 0
     assert np.all(sol.radiosity == 0.0)
+
+
+def test_coarse_corners_carry_a_linear_field_exactly_and_keep_the_power():
+    """Fine vertices holding a linear field g(x) (positive): the fine elements' unshot is
+    the field at their centroids, summed into the coarse elements (transfer_unshot), and
+    the coarse corners get g at the corners themselves, so their mean is the transferred
+    value to rounding; where the field would make a corner negative, the corner is 0
+    and the mean still the transferred value."""
+    coarse, fine, cmap = nested(blocker_room(), 0.5, 0.12)
+    g = np.array([[0.3, -0.2, 0.1], [0.5, 0.4, -0.3], [0.1, 0.2, 0.6]])
+    fp = fine.ref_points[fine.vertex_point]
+    field = 2.0 + fp @ g  # (V_f, 3) positive over the room
+    assert field.min() > 0
+    unshot_f = field[fine.element_vertices].mean(axis=1)  # a linear field's element mean
+    unshot_c = transfer_unshot(fine, coarse, cmap, unshot_f)
+    corner = coarse_corner_unshot(fine, coarse, cmap, field, unshot_c)
+    cp = coarse.ref_points[coarse.vertex_point[coarse.element_vertices]]
+    assert np.allclose(corner, 2.0 + cp @ g, rtol=1e-9, atol=1e-12)
+    assert np.allclose(corner.mean(axis=1), unshot_c, rtol=1e-12, atol=1e-14)
+    # a field of large slope: corners clamped at 0, mean kept
+    steep = np.maximum(field - 2.3, 0.0) * 5
+    unshot_f = steep[fine.element_vertices].mean(axis=1)
+    unshot_c = transfer_unshot(fine, coarse, cmap, unshot_f)
+    corner = coarse_corner_unshot(fine, coarse, cmap, steep, unshot_c)
+    assert corner.min() >= -1e-15
+    assert np.allclose(corner.mean(axis=1), unshot_c, rtol=1e-12, atol=1e-14)
+    assert np.any(np.ptp(corner, axis=1) > 0.1)  # still a field, not the mean
+

@@ -94,6 +94,35 @@ def transfer_unshot(fine: ReceiverMesh, coarse: ReceiverMesh, cmap: np.ndarray, 
     return out / coarse.element_area[:, None]
 
 
+def coarse_corner_unshot(fine: ReceiverMesh, coarse: ReceiverMesh, cmap: np.ndarray, field_f: np.ndarray,
+                         unshot_c: np.ndarray) -> np.ndarray:
+    """(E_c, 3, 3) the coarse elements' unshot radiosity at their corners: the fine
+    vertices' ``field_f`` (V_f, 3) at each coarse corner (the fine element inside the
+    coarse one that has the corner as a vertex), shifted so that the corners' mean is
+    ``unshot_c`` (the power stays exact) and its spread scaled down where a corner would
+    go negative.  The coarse shots then receive the bounced light's linear field near
+    a vertex (kernels/shoot.linear_leaf_weights) from their first shot on; a corner no
+    fine vertex matches keeps the mean."""
+    Ec = coarse.n_elements
+    cpos = coarse.ref_points[coarse.vertex_point[coarse.element_vertices]]  # (E_c, 3, 3)
+    fpos = fine.ref_points[fine.vertex_point[fine.element_vertices]]  # (E_f, 3, 3)
+    est = np.full((Ec, 3, 3), np.nan)
+    target = cpos[cmap]  # (E_f, 3 corners, 3)
+    for j in range(3):  # fine corner j against coarse corner k
+        for k in range(3):
+            hit = np.all(fpos[:, j] == target[:, k], axis=1)
+            est[cmap[hit], k] = field_f[fine.element_vertices[hit, j]]
+    miss = np.isnan(est[..., 0])
+    mean_est = np.where(miss[..., None], 0.0, est).sum(axis=1) / np.maximum(3 - miss.sum(axis=1), 1)[:, None]
+    est = np.where(miss[..., None], mean_est[:, None, :], est)
+    dev = est - mean_est[:, None, :]
+    # the largest s <= 1 with unshot_c + s dev >= 0 at every corner
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lim = np.where(dev < 0, unshot_c[:, None, :] / -dev, np.inf)
+    s = np.clip(np.min(lim, axis=1), 0.0, 1.0)  # (E_c, 3)
+    return unshot_c[:, None, :] + s[:, None, :] * dev
+
+
 def light_schedule(mesh: ReceiverMesh) -> np.ndarray:
     """The emitting patches, brightest (unshot power) first."""
     start = mesh.patch_leaf_start.astype(np.int64)
@@ -153,6 +182,9 @@ def solve_two_level(scene: Scene, settings, *, progress=None, observer=None):
                                     unshot=unshot_f, schedule=light_schedule(fine), min_subsources=min_subs)
     t_direct = time.perf_counter()
     unshot_c = transfer_unshot(fine, coarse, cmap, unshot_f)
+    # the light the fine vertices reflect after the lights' shots is the coarse elements'
+    # unshot field: linear across each, not uniform
+    corner_c = coarse_corner_unshot(fine, coarse, cmap, np.maximum(direct - fine.vertex_emission, 0.0), unshot_c)
     gathered = np.zeros((coarse.n_vertices, 3))
     recv = fine.vertex_receiver[:, None]
 
@@ -167,7 +199,7 @@ def solve_two_level(scene: Scene, settings, *, progress=None, observer=None):
     _, st2 = shoot_progressive(coarse, bsp, coarse_settings, progress=progress, occluder_face=faces,
                                observer=None if observer is None else coarse_observer, unshot=unshot_c,
                                emitted=emitted if emitted > 0 else None, gathered=gathered,
-                               first_shot=st1["shots"])
+                               first_shot=st1["shots"], corner_unshot=corner_c)
     radiosity = direct + bounced()
     t_end = time.perf_counter()
     check_radiosity(radiosity)
