@@ -489,7 +489,10 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
         corner2 = {int(t): [to2(int(v)) for v in tris[t]] for t in ft}
         on: list[tuple[float, int]] = []
         # vertices of A's triangles on the segment (its own ends among them when shared)
-        verts = np.unique(np.concatenate([tris[ft].reshape(-1)] + [np.array(pts.inside.get(int(t), []), np.int64) for t in ft]))
+        verts = set(tris[ft].reshape(-1).tolist())
+        for t in ft.tolist():
+            verts.update(pts.inside.get(t, ()))
+        verts = sorted(verts)
         for v in verts:
             u, dist = _seg_param(to2(int(v)), s0, s1)
             if dist <= tol and -1e-12 <= u <= 1 + 1e-12:
