@@ -289,7 +289,8 @@ def estimate_bake_time(scene, settings, model: TimeModel = TimeModel()) -> dict:
     elements, elements_c = _mesh_elements(scene, settings)
     vertices = VERTICES_PER_ESTIMATED_ELEMENT * elements
     light = scene.face_kind[scene.triangle_face] == FACE_KIND_LIGHT
-    T = float(np.count_nonzero(~light))
+    # the occluders accel.build_occluders builds: none when nothing emits (no ray is cast)
+    T = float(np.count_nonzero(~light)) if np.any(scene.face_emission > 0) else 0.0
     shots = estimate_shots(scene, settings, model)
     n_shots = min(shots["shots"], int(settings.max_shots))
     k = mean_subsources(scene, settings, model)

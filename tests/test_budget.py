@@ -212,3 +212,19 @@ def test_short_memory_shrinks_the_recordings_and_never_stops_a_bake_for_them(the
     sol = solve(thesis, Settings(max_edge=0.5, max_shots=60))
     assert 0 < sol.stats["recorded_shots"]
     assert sol.stats["shot_rows_peak_bytes"] <= memory.shot_rows_budget(solver.SHOT_ROWS_BYTES) == 1_200_000
+
+
+def test_a_scene_that_emits_nothing_is_estimated_without_a_tree_or_shots(thesis):
+    """Nothing emits: the bake builds an empty occluder tree (accel.build_occluders) and
+    shoots nothing, so the estimate has no BSP or shooting term; the same room with its
+    light has both (the corpus chess set, which has no light, was estimated at 2 min for
+    a 25 s bake, and now at 27 s)."""
+    from dataclasses import replace
+
+    dark = replace(thesis, face_emission=np.zeros_like(thesis.face_emission))
+    st = Settings().resolved(thesis)
+    lit_est, dark_est = budget.estimate_bake_time(thesis, st), budget.estimate_bake_time(dark, st)
+    assert build_occluders(dark).v0.shape[0] == 0
+    assert dark_est["bsp_s"] == 0.0 and dark_est["shoot_s"] == 0.0
+    assert lit_est["bsp_s"] > 0.0 and lit_est["shoot_s"] > 0.0
+    assert dark_est["mesh_s"] == lit_est["mesh_s"]
