@@ -102,14 +102,19 @@ def _none():
     return z, np.zeros((0, 3)), np.zeros((0, 3)), z, np.zeros((0, 2), np.int64)
 
 
+def _ranges(first, n):
+    """The indices first[i], ..., first[i] + n[i] - 1 of every i, concatenated."""
+    n = np.asarray(n, np.int64)
+    return np.repeat(np.asarray(first, np.int64) - np.cumsum(n) + n, n) + np.arange(int(n.sum()))
+
+
 def _face_rows(scene, faces):
-    """(pair index, vertex id) of every vertex of ``faces`` (CSR rows expanded)."""
+    """(pair index, vertex id) of every vertex of ``faces`` (CSR rows expanded), with
+    each face's first row and row count."""
     off = scene.face_offsets.astype(np.int64)
     cnt = off[faces + 1] - off[faces]
     row = np.repeat(np.arange(faces.size), cnt)
-    first = np.cumsum(cnt) - cnt
-    pos = off[faces][row] + np.arange(row.size) - first[row]
-    return row, scene.face_vertices.astype(np.int64)[pos], first, cnt
+    return row, scene.face_vertices.astype(np.int64)[_ranges(off[faces], cnt)], np.cumsum(cnt) - cnt, cnt
 
 
 def _side_extremes(scene, faces, n, d):
@@ -137,7 +142,7 @@ def _face_planes(scene, fn, tol):
     return plane_d, tol + np.maximum(np.maximum(hmax, -hmin), 0.0)
 
 
-def _contact_pairs(scene, tri_face, fn, tol):
+def _contact_pairs(scene, tri_face, fn, plane_d, ftol, tol):
     """(face B, end p0, end p1, receiving face A, end ids) of every contact segment: an
     edge of B lying in A's plane with B in front of A (its ends' point ids), or the
     section of B where it passes through A's plane, and of A through B's (ids -1)."""
@@ -153,10 +158,9 @@ def _contact_pairs(scene, tri_face, fn, tol):
         return _none()
     off = scene.face_offsets.astype(np.int64)
     fv = scene.face_vertices.astype(np.int64)
-    row, vid, first, _cnt = _face_rows(scene, recv_faces)
+    _row, vid, first, _cnt = _face_rows(scene, recv_faces)
     lo = np.minimum.reduceat(P[vid], first, axis=0)
     hi = np.maximum.reduceat(P[vid], first, axis=0)
-    plane_d, ftol = _face_planes(scene, fn, tol)
     # candidates: (A, edge) with overlapping boxes, the edge in A's plane or through it
     # each undirected edge is walked once, then paired with each face it belongs to
     code = np.minimum(ea, eb) * (1 << 32) + np.maximum(ea, eb)
@@ -167,7 +171,7 @@ def _contact_pairs(scene, tri_face, fn, tol):
     g_start = np.searchsorted(group[member], np.arange(uniq.size + 1))
     n = g_start[G + 1] - g_start[G]
     rep = np.repeat(np.arange(G.size), n)
-    E = member[np.repeat(g_start[G] - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
+    E = member[_ranges(g_start[G], n)]
     A, kind = A[rep], kind[rep]
     mine = eface[E] != A
     A, E, kind = A[mine], E[mine], kind[mine]
@@ -359,7 +363,7 @@ def _along_own_edges(scene, points, tris, tri_face, A, B, ids, tol):
     first = np.searchsorted(ef, A[seg], side="left")
     n = np.searchsorted(ef, A[seg], side="right") - first
     k = np.repeat(seg, n)
-    e = np.repeat(first - np.cumsum(n) + n, n) + np.arange(int(n.sum()))
+    e = _ranges(first, n)
     e_lo, e_hi = ec[e] >> 32, ec[e] & 0xFFFFFFFF
     p0, p1 = points[ids[k, 0]], points[ids[k, 1]]
     d = p1 - p0
@@ -390,7 +394,7 @@ def _meets_face(scene, fn, A, p0, p1, tol):
     first = np.searchsorted(tf[o], A, side="left")
     n = np.searchsorted(tf[o], A, side="right") - first
     k = np.repeat(np.arange(A.size), n)
-    t = o[np.repeat(first - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
+    t = o[_ranges(first, n)]
     e1, e2 = _frames(fn[A])
     e1, e2 = e1[k], e2[k]
 
@@ -440,7 +444,8 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
     diag = scene.scene_diagonal() or 1.0
     tol = CONTACT_TOL * diag
     fn = face_normals(scene.points, scene.face_offsets, scene.face_vertices)
-    B, sa, sb, A, ids = _contact_pairs(scene, tri_face, fn, tol)
+    plane_d, ftol = _face_planes(scene, fn, tol)
+    B, sa, sb, A, ids = _contact_pairs(scene, tri_face, fn, plane_d, ftol, tol)
     src = np.arange(tris.shape[0])
     if A.size == 0:
         return ContactCut(points, local, tris, tri_face, np.zeros(tris.shape[0], bool), src)
@@ -587,7 +592,7 @@ def cut_contacts(scene: Scene, points: np.ndarray, local: np.ndarray, tris: np.n
     points, local = pts.arrays()
     acode = np.array([(lo << 32) + hi for (lo, hi), bs in along.items() for _ in bs], np.int64)
     aB = np.array([b for bs in along.values() for b in bs], np.int64)
-    hidden = _hidden(scene, points, out_tris, out_face, fn, _face_planes(scene, fn, tol)[1],
+    hidden = _hidden(scene, points, out_tris, out_face, fn, ftol,
                      np.concatenate([own_code, acode]), np.concatenate([own_B, aB]))
     return ContactCut(points, local, out_tris, out_face, hidden, out_src)
 
@@ -680,7 +685,7 @@ def _hidden(scene, points, tris, tri_face, fn, ftol, acode, aB):
     first = np.searchsorted(acode, code[idx], side="left")
     n = np.searchsorted(acode, code[idx], side="right") - first
     e = np.repeat(idx, n)
-    Bf = aB[np.repeat(first - np.cumsum(n) + n, n) + np.arange(int(n.sum()))]
+    Bf = aB[_ranges(first, n)]
     t = tri_of[e]
     mid = 0.5 * (points[lo[e]] + points[hi[e]])
     side = np.einsum("ij,ij->i", cen[t] - mid, fn[Bf])

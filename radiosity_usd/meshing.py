@@ -802,19 +802,10 @@ def sample_positions(vertex_pos: np.ndarray, element_vertices: np.ndarray, eleme
     return out
 
 
-def _roots_in_range(s: int, e: int, subtree: np.ndarray) -> np.ndarray:
-    """Roots of the pre-ordered forest in [s, e): each root's subtree follows it."""
-    roots = []
-    n = s
-    while n < e:
-        roots.append(n)
-        n += int(subtree[n])
-    return np.array(roots, np.int32)
-
-
 def _roots_in_ranges(starts: np.ndarray, stops: np.ndarray, subtree: np.ndarray) -> list[np.ndarray]:
-    """:func:`_roots_in_range` of every range (whole trees each): in pre-order a node is
-    a root when no earlier node's subtree reaches it."""
+    """The roots of the pre-ordered forest in each range [start, stop) of whole trees
+    (each root's subtree follows it): in pre-order a node is a root when no earlier
+    node's subtree reaches it."""
     n = subtree.shape[0]
     if n == 0:
         return [np.zeros(0, np.int32) for _ in starts]

@@ -244,3 +244,24 @@ def test_subsources_respect_the_aspect_and_power_guidelines():
     inner = m.node_child_count[cut] > 0
     assert inner.any() and np.all(aspect[inner] <= 2.5 + 1e-9)
     assert np.max(m.node_area[cut] * (nu[cut] @ LUMINANCE)) <= 0.05 * emitted * (1 + 1e-9)
+
+
+def test_patch_roots_are_the_nodes_no_node_of_the_patch_has_as_a_child():
+    """meshing._roots_in_ranges finds the roots from the subtree sizes; here they are
+    found from the child lists instead, on a mesh whose faces are cut by contact lines
+    (a block on a floor, the block's pieces are children of its elements)."""
+    from radiosity_usd.meshing import build_receiver_mesh
+    from radiosity_usd.scenes.shadow_scenes import _box_faces
+
+    quads = [[(0, 0, 0), (1.3, 0, 0), (1.3, 1.1, 0), (0, 1.1, 0)]] + _box_faces((0.3, 0.4, 0.0), (0.7, 0.9, 0.4))
+    scene = scene_from_polygons(np.array([p for q in quads for p in q], float),
+                                [[4 * k, 4 * k + 1, 4 * k + 2, 4 * k + 3] for k in range(len(quads))])
+    m = build_receiver_mesh(scene, 0.15)
+    assert m.element_hidden.any()
+    for p in range(len(m.patch_roots)):
+        s, e = int(m.patch_node_start[p]), int(m.patch_node_stop[p])
+        kids = set()
+        for n in range(s, e):
+            c0 = int(m.node_child_start[n])
+            kids.update(m.node_children[c0:c0 + int(m.node_child_count[n])].tolist())
+        assert m.patch_roots[p].tolist() == [n for n in range(s, e) if n not in kids]
