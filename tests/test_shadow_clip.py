@@ -17,7 +17,7 @@ import pytest
 from exact_reference import visible_form_factors
 from radiosity_usd.accel import ConvexParts, build_bsp
 from radiosity_usd.kernels.formfactor import point_polygon_form_factor
-from radiosity_usd.kernels.shadow_clip import make_work, visible_form_factor
+from radiosity_usd.kernels.shadow_clip import MAX_CANDIDATES, make_work, source_hidden, visible_form_factor
 
 #: the parts arguments of visible_form_factor_among for a scene with none
 NO_PARTS = ConvexParts.empty().arrays()
@@ -131,6 +131,60 @@ def test_unblocked_fully_blocked_and_out_of_the_way():
     fb, _ = brute_visible(S, p, n, [wall])
     assert 0 < f < f0 and f == pytest.approx(fb, abs=2e-3 * f0)
 
+
+
+def hidden(S, p, tris):
+    """radiosity_usd.kernels.shadow_clip.source_hidden on a BSP tree of ``tris``."""
+    V = np.concatenate([np.asarray(t, float) for t in tris]) if tris else np.zeros((0, 3))
+    idx = np.arange(V.shape[0], dtype=np.int32).reshape(-1, 3)
+    packed = build_bsp(V, idx).packed() if len(tris) else build_bsp(np.zeros((3, 3)), np.zeros((0, 3), np.int32)).packed()
+    return source_hidden(np.ascontiguousarray(S, dtype=float), *p, 1e-9, *packed, np.empty(128, np.int64),
+                         np.empty(MAX_CANDIDATES, np.int32), np.empty((6, 3)), np.empty((5, 4)), np.empty((16, 3)),
+                         np.empty((16, 3)), np.empty((16, 2)))
+
+
+def test_a_source_is_hidden_exactly_where_a_blocker_takes_some_of_its_form_factor():
+    """source_hidden against the independent exact visible form factor (tests/exact_reference.py,
+    one convex blocker): small triangles near the edges of the shaft point-source, inside,
+    outside and straddling, where rays to the source's centre and corners all pass."""
+    rng = np.random.default_rng(11)
+    S = np.array([[0, 0, 0], [1, 0, 0], [0.2, 0.9, 0]], float)
+    n = np.array([0.0, 0.0, -1.0])
+    seen = {0: 0, 1: 0}
+    for trial in range(400):
+        p = np.array([rng.uniform(-0.3, 1.3), rng.uniform(-0.3, 1.2), rng.uniform(0.6, 1.4)])
+        # a point near the source's edge, inside or out, and a blocker around the segment to it
+        i = int(rng.integers(3))
+        a, b = S[i], S[(i + 1) % 3]
+        out = np.cross(b - a, [0.0, 0.0, 1.0])
+        q = a + rng.uniform(-0.05, 1.05) * (b - a) + rng.uniform(-0.06, 0.04) * out / np.linalg.norm(out)
+        lam = rng.uniform(0.15, 0.85)
+        c = (1 - lam) * q + lam * p
+        size = rng.uniform(0.002, 0.02)
+        blk = c + size * rng.normal(0, 1, (3, 3)) * [1, 1, 0.2]
+        if not np.all((blk[:, 2] > 1e-3) & (blk[:, 2] < p[2] - 1e-3)):
+            continue
+        exact = visible_form_factors(p[None], n[None], S, blk)[0]
+        full = unoccluded(S, p, n)
+        truth = int(exact < full * (1 - 1e-9))
+        if abs(exact - full) < 1e-7 * full and truth:
+            continue  # a sliver of the clip's own tolerance: either answer is right
+        assert hidden(S, p, [blk]) == truth, (trial, exact, full)
+        seen[truth] += 1
+    assert min(seen.values()) >= 100, seen  # both answers are tested
+
+
+def test_a_source_is_not_hidden_by_its_own_plane_the_receiver_or_what_lies_beyond():
+    S = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0.0]])
+    p = np.array([0.3, 0.3, 1.0])
+    assert hidden(S, p, []) == 0
+    for t in ([[-5, -5, 1.0], [5, -5, 1.0], [0, 5, 1.0]],  # the receiver's own plane, through p
+              [[-5, -5, 0], [5, -5, 0], [0, 5, 0]],  # the source's plane
+              [[-5, -5, 1.5], [5, -5, 1.5], [0, 5, 1.5]],  # behind p
+              [[3, 3, 0.5], [4, 3, 0.5], [3, 4, 0.5]]):  # beside the shaft
+        assert hidden(S, p, [np.array(t, float)]) == 0, t
+    assert hidden(S, p, [np.array([[-5, -5, 0.5], [5, -5, 0.5], [0, 5, 0.5]])]) == 1  # umbra
+    assert hidden(S, p, [np.array([[0.9, 0.05, 0.02], [0.95, 0.05, 0.02], [0.9, 0.07, 0.02]])]) == 1
 
 def test_many_overlapping_occluders_stay_exact():
     # a stack of slats whose shadows overlap: many fragments

@@ -326,34 +326,14 @@ def _area2(poly, n):
 
 
 @njit
-def visible_form_factor(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data, work):
-    """:func:`visible_form_factor_among` with the occluders found by this
-    tetrahedron's own walk (:func:`tetra_occluders`)."""
-    return visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data,
-                                     work, work[1], -1, np.zeros(0, np.int32), np.zeros((0, 4)), np.zeros(1, np.int64),
-                                     np.zeros((0, 4)))
-
-
-@njit
-def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data, work,
-                              pre, n_pre, part, part_plane, hole_start, hole_plane):
-    """Form factor from vertex p (unit normal n) to the part of triangle ``s``
-    (3, 3) that no scene triangle hides from p, and the number of occluders
-    clipped; the form factor is -1 when a fixed buffer was too small (the
-    caller then keeps its estimate).  ``full`` is the caller's form factor of
-    all of ``s`` (:func:`point_polygon_form_factor`), returned as it is when
-    nothing hides ``s``.  ``work`` is a :func:`make_work` tuple.  With
-    ``n_pre >= 0``, the occluders are those of ``pre[:n_pre]`` (a
-    :func:`region_occluders` list of a hull holding the tetrahedron) that are
-    not wholly outside one of its planes, in that order; otherwise its own
-    :func:`tetra_occluders` walk finds them, less those :func:`cull_hidden`
-    finds hidden (``part, part_plane, hole_start, hole_plane``:
-    :class:`radiosity_usd.accel.ConvexParts`, empty arrays for none).
-
-    Occluders count between ``NEAR_REL`` of p's height over S's plane above
-    that plane and below p, so S's own mesh and the receiver's own faces do not
-    hide S, as a ray ignores hits within ``eps_len`` of its ends."""
-    stack, cand, pts, planes, poly_a, poly_b, frag, frag_n, nfrag, nfrag_n, cut, cut2, cut3, poly3, ff_work = work
+def _source_frame(s, px, py, pz, planes):
+    """The frame of source triangle ``s`` (3, 3) seen from p, and the tetrahedron
+    (p, s) cut short by ``NEAR_REL`` of its height at both ends, into ``planes``
+    (5, 4), inside ``a x + b y + c z < w``: three sides through p, then S's plane
+    raised and p's height lowered.  Returns the in-plane unit axes u, v (u along
+    the first edge), the unit normal h towards p, h . s[0], p's height over S's
+    plane (``-1`` for a degenerate S, planes unset) and p's coordinates u, v in
+    the frame (origin s[0])."""
     # the source's frame: origin s0, in-plane axes u, v (S counter-clockwise), winding normal m
     ux = s[1, 0] - s[0, 0]
     uy = s[1, 1] - s[0, 1]
@@ -367,7 +347,7 @@ def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane,
     ml = math.sqrt(mx * mx + my * my + mz * mz)
     ul = math.sqrt(ux * ux + uy * uy + uz * uz)
     if ml <= 0.0 or ul <= 0.0:
-        return 0.0, 0
+        return 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0, 0.0, 0.0
     mx /= ml
     my /= ml
     mz /= ml
@@ -383,10 +363,6 @@ def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane,
     if hp < 0.0:
         sgn = -1.0
         hp = -hp
-    if full <= 0.0 or hp <= eps_len:
-        return full, 0
-    # the tetrahedron's planes, inside a x + b y + c z < w: three sides through p, then
-    # S's plane raised and p's height lowered by NEAR_REL of p's height
     for i in range(3):
         a0 = s[i, 0] - px
         a1 = s[i, 1] - py
@@ -419,6 +395,111 @@ def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane,
     planes[4, 1] = hy
     planes[4, 2] = hz
     planes[4, 3] = h0 + hp - NEAR_REL * hp
+    # p in the frame, for the projection x = p + t (q - p), t = hp / (hp - h(q))
+    rx = px - s[0, 0]
+    ry = py - s[0, 1]
+    rz = pz - s[0, 2]
+    return ux, uy, uz, vx, vy, vz, hx, hy, hz, h0, hp, rx * ux + ry * uy + rz * uz, rx * vx + ry * vy + rz * vz
+
+
+@njit
+def _project_occluder(k, b_data, planes, px, py, pz, pu, pv, ux, uy, uz, vx, vy, vz, hx, hy, hz, h0, hp,
+                      poly_a, poly_b, cut):
+    """Occluder triangle ``k`` (a row of ``tri_data``) clipped to the cut
+    tetrahedron's ``planes`` (:func:`_source_frame`) and projected from p onto
+    S's plane, in S's frame (p at ``pu, pv``), into ``cut``; its vertex count
+    (below 3: nothing of it is inside)."""
+    for q in range(3):
+        poly_a[0, q] = b_data[k, q]
+        poly_a[1, q] = b_data[k, q] + b_data[k, 3 + q]
+        poly_a[2, q] = b_data[k, q] + b_data[k, 6 + q]
+    m = 3
+    src = poly_a
+    dst = poly_b
+    for pl in range(5):
+        m = _clip_keep_inside(src, m, planes[pl, 0], planes[pl, 1], planes[pl, 2], planes[pl, 3], dst)
+        src, dst = dst, src
+        if m < 3:
+            return m
+    for q in range(m):
+        qx = src[q, 0] - px
+        qy = src[q, 1] - py
+        qz = src[q, 2] - pz
+        hq = hx * src[q, 0] + hy * src[q, 1] + hz * src[q, 2] - h0
+        t = hp / (hp - hq)
+        cut[q, 0] = pu + t * (qx * ux + qy * uy + qz * uz)
+        cut[q, 1] = pv + t * (qx * vx + qy * vy + qz * vz)
+    return m
+
+
+@njit
+def source_hidden(s, px, py, pz, eps_len, b_plane, b_link, b_tris, b_data, stack, cand, pts, planes, poly_a, poly_b,
+                  cut):
+    """Whether some scene triangle hides part of triangle ``s`` (3, 3) from p:
+    1 if one does, 0 if none does, -1 when ``cand`` or ``stack`` was too small.
+
+    The shadow volume of an occluder O with respect to a source S (thesis ch. 5:
+    its penumbra volume, which holds its umbra) is the set of points from which
+    O meets the tetrahedron (p, S).  So whether p lies in any occluder's volume
+    is found from p's side, without building the volumes: the occluders of
+    :func:`visible_form_factor_among` (the BSP walk of the tetrahedron cut short
+    at both ends, each candidate clipped to it and projected onto S), stopping at
+    the first whose projection is larger than the clip's sliver (below that, the
+    clip drops it too).  Buffers: ``stack`` (128,) int64, ``cand`` (n,) int32,
+    ``pts`` (6, 3), ``planes`` (5, 4), ``poly_a``, ``poly_b`` (16, 3), ``cut`` (16, 2)."""
+    ux, uy, uz, vx, vy, vz, hx, hy, hz, h0, hp, pu, pv = _source_frame(s, px, py, pz, planes)
+    if hp <= eps_len:
+        return 0  # degenerate, or p in S's plane: nothing lies between
+    n_c = tetra_occluders(px, py, pz, s, planes, b_plane, b_link, b_tris, b_data, stack, cand, pts)
+    if n_c <= 0:
+        return -1 if n_c < 0 else 0
+    du1 = (s[1, 0] - s[0, 0]) * ux + (s[1, 1] - s[0, 1]) * uy + (s[1, 2] - s[0, 2]) * uz
+    dv1 = (s[1, 0] - s[0, 0]) * vx + (s[1, 1] - s[0, 1]) * vy + (s[1, 2] - s[0, 2]) * vz
+    du2 = (s[2, 0] - s[0, 0]) * ux + (s[2, 1] - s[0, 1]) * uy + (s[2, 2] - s[0, 2]) * uz
+    dv2 = (s[2, 0] - s[0, 0]) * vx + (s[2, 1] - s[0, 1]) * vy + (s[2, 2] - s[0, 2]) * vz
+    sliver = SLIVER_REL * 0.5 * abs(du1 * dv2 - du2 * dv1)
+    for ci in range(n_c):
+        m = _project_occluder(cand[ci], b_data, planes, px, py, pz, pu, pv, ux, uy, uz, vx, vy, vz, hx, hy, hz, h0,
+                              hp, poly_a, poly_b, cut)
+        if m >= 3 and abs(_area2(cut, m)) > 2.0 * sliver:
+            return 1
+    return 0
+
+
+@njit
+def visible_form_factor(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data, work):
+    """:func:`visible_form_factor_among` with the occluders found by this
+    tetrahedron's own walk (:func:`tetra_occluders`)."""
+    return visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data,
+                                     work, work[1], -1, np.zeros(0, np.int32), np.zeros((0, 4)), np.zeros(1, np.int64),
+                                     np.zeros((0, 4)))
+
+
+@njit
+def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane, b_link, b_tris, b_data, work,
+                              pre, n_pre, part, part_plane, hole_start, hole_plane):
+    """Form factor from vertex p (unit normal n) to the part of triangle ``s``
+    (3, 3) that no scene triangle hides from p, and the number of occluders
+    clipped; the form factor is -1 when a fixed buffer was too small (the
+    caller then keeps its estimate).  ``full`` is the caller's form factor of
+    all of ``s`` (:func:`point_polygon_form_factor`), returned as it is when
+    nothing hides ``s``.  ``work`` is a :func:`make_work` tuple.  With
+    ``n_pre >= 0``, the occluders are those of ``pre[:n_pre]`` (a
+    :func:`region_occluders` list of a hull holding the tetrahedron) that are
+    not wholly outside one of its planes, in that order; otherwise its own
+    :func:`tetra_occluders` walk finds them, less those :func:`cull_hidden`
+    finds hidden (``part, part_plane, hole_start, hole_plane``:
+    :class:`radiosity_usd.accel.ConvexParts`, empty arrays for none).
+
+    Occluders count between ``NEAR_REL`` of p's height over S's plane above
+    that plane and below p, so S's own mesh and the receiver's own faces do not
+    hide S, as a ray ignores hits within ``eps_len`` of its ends."""
+    stack, cand, pts, planes, poly_a, poly_b, frag, frag_n, nfrag, nfrag_n, cut, cut2, cut3, poly3, ff_work = work
+    ux, uy, uz, vx, vy, vz, hx, hy, hz, h0, hp, pu, pv = _source_frame(s, px, py, pz, planes)
+    if hp < 0.0:
+        return 0.0, 0
+    if full <= 0.0 or hp <= eps_len:
+        return full, 0
     if n_pre >= 0:
         n_c = 0
         for i in range(n_pre):
@@ -450,40 +531,14 @@ def visible_form_factor_among(s, full, px, py, pz, nx, ny, nz, eps_len, b_plane,
     lin_tol = LINE_REL * math.sqrt(area_s)
     nf = 1
     n_hit = 0
-    # p in the frame, for the projection x = p + t (q - p), t = hp / (hp - h(q))
-    rx = px - s[0, 0]
-    ry = py - s[0, 1]
-    rz = pz - s[0, 2]
-    pu = rx * ux + ry * uy + rz * uz
-    pv = rx * vx + ry * vy + rz * vz
     for ci in range(n_c):
         if nf == 0:
             break
-        k = cand[ci]
-        for q in range(3):
-            poly_a[0, q] = b_data[k, q]
-            poly_a[1, q] = b_data[k, q] + b_data[k, 3 + q]
-            poly_a[2, q] = b_data[k, q] + b_data[k, 6 + q]
         n_hit += 1
-        m = 3
-        src = poly_a
-        dst = poly_b
-        for pl in range(5):
-            m = _clip_keep_inside(src, m, planes[pl, 0], planes[pl, 1], planes[pl, 2], planes[pl, 3], dst)
-            src, dst = dst, src
-            if m < 3:
-                break
+        m = _project_occluder(cand[ci], b_data, planes, px, py, pz, pu, pv, ux, uy, uz, vx, vy, vz, hx, hy, hz, h0,
+                              hp, poly_a, poly_b, cut)
         if m < 3:
             continue
-        # project from p onto S's plane, in S's frame
-        for q in range(m):
-            qx = src[q, 0] - px
-            qy = src[q, 1] - py
-            qz = src[q, 2] - pz
-            hq = hx * src[q, 0] + hy * src[q, 1] + hz * src[q, 2] - h0
-            t = hp / (hp - hq)
-            cut[q, 0] = pu + t * (qx * ux + qy * uy + qz * uz)
-            cut[q, 1] = pv + t * (qx * vx + qy * vy + qz * vz)
         a2 = _area2(cut, m)
         if abs(a2) <= 2.0 * sliver:
             continue

@@ -19,10 +19,11 @@ from numba import carray
 
 from ._jit import njit, pjit, prange
 from .order import even_first, spread, spread_count
-from .bsp import _stack_f64, _stack_i32, bsp_blocker_packed, bsp_occluded_packed, ray_triangle_packed
+from .bsp import _stack_f64, _stack_i32, _stack_i64, bsp_blocker_packed, bsp_occluded_packed, ray_triangle_packed
 from .formfactor import MAX_POLY, load_triangle, point_polygon_form_factor
 from .hemicube import HC_AMBIGUOUS, HC_INVISIBLE, classify_vertex
-from .shadow_clip import NEAR_REL, cull_hidden, region_occluders, stack_work, visible_form_factor_among
+from .shadow_clip import (MAX_CANDIDATES, NEAR_REL, cull_hidden, region_occluders, source_hidden, stack_work,
+                          visible_form_factor_among)
 
 #: largest subsource elongation, thesis §3.4 ("aspect ratio between 1/2 and 2"): a
 #: triangle's L^2 / 2A (longest edge over the height on it) is (r^2 + 1) / r for the
@@ -924,10 +925,6 @@ PENUMBRA_MAX_DEPTH = 8
 #: bisection steps that place a straight shadow edge on a penumbra triangle's edge (1/64 of it)
 PENUMBRA_BISECT = 6
 
-#: corner samples of a penumbra triangle sit this fraction of the way to its centroid,
-#: rings of mesh neighbours around a penumbra vertex redone with it (flag_neighbours)
-PENUMBRA_RINGS = 2
-
 #: so that a ray from a corner does not graze geometry the source touches
 CORNER_INSET = 0.01
 
@@ -1214,7 +1211,8 @@ def refine_penumbrae(vpos, vnrm, vrho, vrecv,
                      b_plane, b_link, b_tris, b_data, lum, received,
                      flagged, d_rad, rays):
     """Redo the shot for the ``flagged`` vertices: 1, a penumbra (some subsources
-    visible, some blocked); 2, next to one.  The subsources of :func:`shoot`'s
+    visible, some blocked); 2, some of the light hidden although the subsources'
+    centres agree (:func:`flag_hidden_sources`).  The subsources of :func:`shoot`'s
     walk near one of the other visibility lie on the shadow's edge (all of them
     for a vertex flagged 2 or more); each of those gets its visible part from
     :func:`penumbra_form_factor` instead of one ray, cut while a piece would
@@ -1316,23 +1314,6 @@ def refine_penumbrae(vpos, vnrm, vrho, vrecv,
 
 
 @njit
-def flag_neighbours(elem_vertices, mixed, rings):
-    """Mark the vertices within ``rings`` elements of a penumbra vertex
-    (``mixed[v] == 1``) without being one with 2 (the first ring), 3 (the
-    second), ...: all their subsources' centres may be visible (or all
-    blocked) while a corner of one is not."""
-    for r in range(1, rings + 1):
-        for e in range(elem_vertices.shape[0]):
-            a = elem_vertices[e, 0]
-            b = elem_vertices[e, 1]
-            c = elem_vertices[e, 2]
-            if mixed[a] == r or mixed[b] == r or mixed[c] == r:
-                for w in (a, b, c):
-                    if mixed[w] == 0:
-                        mixed[w] = r + 1
-
-
-@njit
 def _leaves_occluders(leaves, k, f_leaf, node_pts, px, py, pz, b_plane, b_link, b_tris, b_data, hull, stack,
                       pre):
     """One BSP walk for all of a vertex's leaf subsources (those with a form
@@ -1382,7 +1363,8 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
                    b_plane, b_link, b_tris, b_data, part, part_plane, hole_start, hole_plane, lum, received,
                    flagged, d_rad, rays, clips, fallbacks):
     """Redo the shot for the ``flagged`` vertices (1, a penumbra: some
-    subsources visible, some blocked; 2 and up, near one) with the visible part
+    subsources visible, some blocked; 2, some of the light hidden although the
+    subsources' centres agree: :func:`flag_hidden_sources`) with the visible part
     of each leaf subsource of :func:`shoot`'s walk for the vertex
     (:func:`radiosity_usd.kernels.shadow_clip.visible_form_factor_among`: the
     occluders in the tetrahedron vertex-subsource, projected onto the
@@ -1484,30 +1466,36 @@ def clip_penumbrae(vpos, vnrm, vrho, vrecv,
 
 
 @pjit
-def flag_corner_shadows(vpos, vnrm, vrecv, corners, eps_len, b_plane, b_link, b_tris, b_data, mixed):
-    """Mark with 1 the receiving vertices not yet marked (``mixed[v] == 0``) that see some
-    of the light's ``corners`` (k, 3) and not others, one ray each.  A vertex whose
-    subsource centres all agree can still be in a partial shadow: a strip along the
-    light's edge seen past a blocker's edge, or a corner hidden behind one.  Corners
-    behind the vertex's own plane are not tested."""
+def flag_hidden_sources(vpos, vnrm, vrecv, tris, eps_len, b_plane, b_link, b_tris, b_data, mixed, mark):
+    """Mark with ``mark`` the receiving vertices not yet marked (``mixed[v] == 0``) from which
+    some scene triangle hides part of one of a light's triangles ``tris`` (r, 3, 3):
+    the vertices in the penumbra or umbra volume of some occluder (thesis ch. 5),
+    found from the vertex's side (:func:`radiosity_usd.kernels.shadow_clip.source_hidden`),
+    whatever the rays to the subsources' centres said.  A vertex not marked sees all
+    of the light.  Triangles wholly behind the vertex's plane are not tested; a
+    vertex whose candidate buffer overflows is marked."""
     V = vpos.shape[0]
     for it in prange(spread_count(V)):
         v = spread(it, V)
         if v < 0 or not vrecv[v] or mixed[v] != 0:
             continue
-        seen_visible = False
-        seen_blocked = False
-        for k in range(corners.shape[0]):
-            dx = corners[k, 0] - vpos[v, 0]
-            dy = corners[k, 1] - vpos[v, 1]
-            dz = corners[k, 2] - vpos[v, 2]
-            if vnrm[v, 0] * dx + vnrm[v, 1] * dy + vnrm[v, 2] * dz <= eps_len:
+        stack = carray(_stack_i64(128), 128)
+        cand = carray(_stack_i32(MAX_CANDIDATES), MAX_CANDIDATES)
+        pts = carray(_stack_f64(18), (6, 3))
+        planes = carray(_stack_f64(20), (5, 4))
+        poly_a = carray(_stack_f64(48), (16, 3))
+        poly_b = carray(_stack_f64(48), (16, 3))
+        cut = carray(_stack_f64(32), (16, 2))
+        px, py, pz = vpos[v, 0], vpos[v, 1], vpos[v, 2]
+        for r in range(tris.shape[0]):
+            front = False
+            for q in range(3):
+                if (vnrm[v, 0] * (tris[r, q, 0] - px) + vnrm[v, 1] * (tris[r, q, 1] - py)
+                        + vnrm[v, 2] * (tris[r, q, 2] - pz)) > eps_len:
+                    front = True
+            if not front:
                 continue
-            if _segment_visible(corners[k, 0], corners[k, 1], corners[k, 2], vpos[v, 0], vpos[v, 1], vpos[v, 2],
-                                eps_len, b_plane, b_link, b_tris, b_data):
-                seen_visible = True
-            else:
-                seen_blocked = True
-            if seen_visible and seen_blocked:
-                mixed[v] = 1
+            if source_hidden(tris[r], px, py, pz, eps_len, b_plane, b_link, b_tris, b_data, stack, cand, pts, planes,
+                             poly_a, poly_b, cut) != 0:
+                mixed[v] = mark
                 break

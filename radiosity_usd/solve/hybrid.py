@@ -30,8 +30,8 @@ from ..accel import BSPTree, ConvexParts, build_occluders, occluder_faces
 from ..errors import SolverError
 from ..kernels.hemicube import PRETEST_CANDIDATES, hemicube_frame, render_item_buffers
 from ..kernels.shoot import (MAX_VIS, NEAR_FIELD_CONTACT, NEAR_FIELD_ERROR, NEAR_FIELD_MAX, PENUMBRA_BISECT,
-                             PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, PENUMBRA_RINGS, clip_penumbrae, count_front,
-                             flag_corner_shadows, flag_neighbours, gather_blocks, gather_to_corners,
+                             PENUMBRA_MAX_DEPTH, PENUMBRA_REACH, clip_penumbrae, count_front,
+                             flag_hidden_sources, gather_blocks, gather_to_corners,
                              leaf_linear_field, node_near_field, node_ray_origins, node_unshot, record_blocks,
                              record_rows, refine_penumbrae, row_lengths, select_subsources, shoot, shoot_hemicubes,
                              shoot_rows, vis_weights)
@@ -67,12 +67,10 @@ CLIP_WHOLE_LIGHTS = True
 #: faces towards the vertex (:func:`radiosity_usd.kernels.shadow_clip.cull_hidden`)
 CULL_HIDDEN = True
 
-#: a light's shot with exact penumbrae also tests, one ray each, the corners of the
-#: light's own triangles (at most this many), moved this share of the way to their
-#: triangle's centroid: a vertex that sees some and not others is in a partial shadow
-#: even where the subsources' centres agree (:func:`flag_corner_shadows`)
-LIGHT_CORNERS_MAX = 64
-LIGHT_CORNER_INSET = 1e-6
+#: the mark of a vertex whose subsources' centre rays agree while some occluder hides part
+#: of the light (:func:`flag_hidden_sources`); 2 and up: every subsource of its walk is
+#: on the shadow's edge (``refine_penumbrae``)
+HIDDEN_MARK = 2
 
 #: the pre-test never calls a vertex invisible while its own polygon is in a
 #: pixel within this radius of its own (thesis §4.1: the 8 neighbours)
@@ -422,7 +420,7 @@ class HybridShots(Shots):
         self.patch_shots = np.zeros(len(patch_start), np.int64)
         self.vis_w = np.zeros((mesh.node_area.shape[0], MAX_VIS)) if self.cache is not None else None
         self._patch_power = None
-        self._corners: dict[int, np.ndarray] = {}
+        self._light_tris: dict[int, np.ndarray] = {}
 
     # ------------------------------------------------------------------ Shots
     def residual(self) -> float:
@@ -609,16 +607,13 @@ class HybridShots(Shots):
 
     def _penumbrae(self, p: int, k: int, l0: int, l1: int) -> None:
         """A light's shot (docs/speed_accuracy.md: the reflectors' shots, many and dim, keep one
-        ray per subsource): the vertices whose subsources disagree, and two rings around them,
-        get the exact (clipped) or sampled visible part of every subsource."""
+        ray per subsource): the vertices in a partial shadow get the exact (clipped) or sampled
+        visible part of every subsource.  Those vertices are the ones whose subsources' centre
+        rays disagree and, found exactly, the others from which some occluder hides part of the
+        light (:func:`flag_hidden_sources`: the occluders' shadow volumes, thesis ch. 5)."""
         mesh, settings = self.mesh, self.settings
-        # exact penumbrae also take the vertices whose partial shadow only the light's corners
-        # show (the sampled treatment's error there is its own, tests/test_methods.py)
-        corners = self._light_corners(p) if settings.penumbra == "exact" else np.zeros((0, 3))
-        if corners.shape[0]:
-            flag_corner_shadows(mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, corners,
-                                settings.ray_epsilon, *self.packed, self.mixed)
-        flag_neighbours(mesh.element_vertices, self.mixed, PENUMBRA_RINGS)
+        flag_hidden_sources(mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_receiver, self._light_triangles(p),
+                            settings.ray_epsilon, *self.packed, self.mixed, HIDDEN_MARK)
         args = (mesh.vertex_sample, mesh.vertex_normal, mesh.vertex_reflectance, mesh.vertex_receiver,
                 mesh.node_points, mesh.node_normal, self.node_org, mesh.node_area,
                 mesh.node_child_start, mesh.node_child_count, mesh.node_children, self.node_u)
@@ -644,22 +639,12 @@ class HybridShots(Shots):
             )
         self.n_penumbra += int(np.count_nonzero(self.mixed))
 
-    def _light_corners(self, p: int) -> np.ndarray:
-        """(k, 3) the distinct corners of light patch ``p``'s own triangles, nudged a hair
-        inside the light (a ray must not start on an edge it shares with a neighbour), or
-        none when the light has more than ``LIGHT_CORNERS_MAX`` of them."""
-        got = self._corners.get(p)
+    def _light_triangles(self, p: int) -> np.ndarray:
+        """(r, 3, 3) the root triangles of light patch ``p`` (its own input triangles)."""
+        got = self._light_tris.get(p)
         if got is None:
-            mesh = self.mesh
-            roots = np.asarray(mesh.patch_roots[p], np.int64)
-            tri = mesh.node_points[roots]  # (r, 3, 3)
-            pts, first = np.unique(tri.reshape(-1, 3), axis=0, return_index=True)
-            if pts.shape[0] > LIGHT_CORNERS_MAX:
-                got = np.zeros((0, 3))
-            else:
-                cen = np.repeat(mesh.node_centroid[roots], 3, axis=0)[first]
-                got = np.ascontiguousarray(pts + LIGHT_CORNER_INSET * (cen - pts))
-            self._corners[p] = got
+            got = np.ascontiguousarray(self.mesh.node_points[np.asarray(self.mesh.patch_roots[p], np.int64)])
+            self._light_tris[p] = got
         return got
 
     # ------------------------------------------------------------------ results
