@@ -29,6 +29,7 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import hashlib
+import inspect
 import json
 import math
 import os
@@ -116,14 +117,18 @@ def _child(scene_path: str, out_path: str, overrides: dict) -> int:
     shot_log = {"kernel_s": 0.0, "rays": 0, "subsources": 0, "by_kernel": {}, "rays_array": None}
 
     def kernel_timer(name, original):
+        # the shoot kernel's subsource count, found by name (its position moves as arguments are added)
+        params = list(inspect.signature(getattr(original, "py_func", original)).parameters)
+        i_subs = params.index("n_subs") if "n_subs" in params else None
+
         def wrapper(*a):
             t = time.perf_counter()
             r = original(*a)
             dt = time.perf_counter() - t
             shot_log["kernel_s"] += dt
             shot_log["by_kernel"][name] = shot_log["by_kernel"].get(name, 0.0) + dt
-            if name == "shoot":
-                shot_log["subsources"] += int(a[13])
+            if name == "shoot" and i_subs is not None:
+                shot_log["subsources"] += int(a[i_subs])
                 # the per-vertex ray counter: the last (V,) int64 argument
                 V = a[0].shape[0]
                 for x in reversed(a):
