@@ -21,14 +21,16 @@ from radiosity_usd.scenes.samples import _define_mesh, _export, _new_stage, _pre
 WHITE, RED, GREEN = (0.73, 0.73, 0.73), (0.63, 0.065, 0.05), (0.14, 0.45, 0.09)
 
 
-def grid_quads(corners, n: int):
-    """``(points, faces)`` of the quad ``corners`` (4, 3, wound as it faces) cut into n x n
-    quads that share their points, wound like the quad."""
+def grid_quads(corners, n: int, m: int | None = None):
+    """``(points, faces)`` of the quad ``corners`` (4, 3, wound as it faces) cut into n x m
+    quads (n along its first edge; m = n unless given) that share their points, wound
+    like the quad."""
+    m = n if m is None else m
     c = np.asarray(corners, float)
-    u = np.linspace(0.0, 1.0, n + 1)
-    pts = np.array([c[0] + (c[1] - c[0]) * s + (c[3] - c[0]) * t for t in u for s in u])
+    u, v = np.linspace(0.0, 1.0, n + 1), np.linspace(0.0, 1.0, m + 1)
+    pts = np.array([c[0] + (c[1] - c[0]) * s + (c[3] - c[0]) * t for t in v for s in u])
     faces = [[j * (n + 1) + i, j * (n + 1) + i + 1, (j + 1) * (n + 1) + i + 1, (j + 1) * (n + 1) + i]
-             for j in range(n) for i in range(n)]
+             for j in range(m) for i in range(n)]
     return pts, faces
 
 

@@ -45,10 +45,11 @@ SIZES = (1, 2, 4, 8, 16, 32, 64, 128, 256)
 LIGHT_DROP = 1e-3
 
 
-def _light(stage, x0, x1, y0, y1, z, le):
-    m = _preview_material(stage, f"/World/Materials/Light{len(stage.GetPrimAtPath('/World').GetChildren())}",
-                          diffuse=(0, 0, 0), emissive=(le,) * 3)
-    return m, [(np.array([(x0, y0, z), (x0, y1, z), (x1, y1, z), (x1, y0, z)], float), [[0, 1, 2, 3]])]  # down
+def _light(stage, name, x0, x1, y0, y1, z, le):
+    """Light ``name``: a quad facing down, black, of radiance ``le``, with its own material."""
+    m = _preview_material(stage, f"/World/Materials/{name}", diffuse=(0, 0, 0), emissive=(le,) * 3)
+    _add(stage, f"/World/{name}", [(np.array([(x0, y0, z), (x0, y1, z), (x1, y1, z), (x1, y0, z)], float),
+                                    [[0, 1, 2, 3]])], m)
 
 
 def cornell(path, n: int, *, light_le: float = 8.0) -> pathlib.Path:
@@ -62,8 +63,7 @@ def cornell(path, n: int, *, light_le: float = 8.0) -> pathlib.Path:
     _add(stage, "/World/Room/Left", [room["xlo"]], red)
     _add(stage, "/World/Room/Right", [room["xhi"]], green)
     _add(stage, "/World/Room/Ceiling", [room["top"]], white)
-    m, q = _light(stage, 0.375, 0.625, 0.375, 0.625, 1.0 - LIGHT_DROP, light_le)
-    _add(stage, "/World/Light", q, m)
+    _light(stage, "Light", 0.375, 0.625, 0.375, 0.625, 1.0 - LIGHT_DROP, light_le)
     k = max(1, (3 * n) // 8)
     _add(stage, "/World/ShortBlock", list(box_faces((0.18, 0.22, 0.0), (0.48, 0.52, 0.3), k).values()), white)
     _add(stage, "/World/TallBlock", list(box_faces((0.56, 0.5, 0.0), (0.86, 0.8, 0.6), k).values()), white)
@@ -84,13 +84,12 @@ def room(path, n: int, *, light_le: float = 3.0, seed: int = 5) -> pathlib.Path:
         c = np.asarray(pts)[np.asarray(quad[0])]
         vertical_first = abs((c[1] - c[0])[2]) > 0  # a wall whose first edge goes up
         nu, nv = (n, n) if key in ("bottom", "top") else ((nz, n) if vertical_first else (n, nz))
-        parts[key] = _grid_rect(c, nu, nv)
+        parts[key] = grid_quads(c, nu, nv)
     _add(stage, "/World/Room/Floor", [parts["bottom"]], floor)
     _add(stage, "/World/Room/Ceiling", [parts["top"]], wall)
     _add(stage, "/World/Room/Walls", [parts[k] for k in ("xlo", "xhi", "ylo", "yhi")], wall)
     for i, x in enumerate((2.0, 5.0, 8.0)):
-        m, q = _light(stage, x - 0.5, x + 0.5, 3.5, 4.5, Z - LIGHT_DROP, light_le)
-        _add(stage, f"/World/Light{i}", q, m)
+        _light(stage, f"Light{i}", x - 0.5, x + 0.5, 3.5, 4.5, Z - LIGHT_DROP, light_le)
     rng = np.random.default_rng(seed)
     k = max(1, n // 32)
     for b in range(40):
@@ -101,16 +100,6 @@ def room(path, n: int, *, light_le: float = 3.0, seed: int = 5) -> pathlib.Path:
              list(box_faces((x0, y0, 0.0), (x0 + w, y0 + d, h), k, skip=("bottom",)).values()), boxm)
     stage.GetRootLayer().documentation = f"benchmarks/tessellation.py room(n={n})"
     return _export(stage, path)
-
-
-def _grid_rect(corners, nu: int, nv: int):
-    """``(points, faces)`` of the quad ``corners`` cut into nu x nv quads (u along its first edge)."""
-    c = np.asarray(corners, float)
-    u, v = np.linspace(0.0, 1.0, nu + 1), np.linspace(0.0, 1.0, nv + 1)
-    pts = np.array([c[0] + (c[1] - c[0]) * s + (c[3] - c[0]) * t for t in v for s in u])
-    faces = [[j * (nu + 1) + i, j * (nu + 1) + i + 1, (j + 1) * (nu + 1) + i + 1, (j + 1) * (nu + 1) + i]
-             for j in range(nv) for i in range(nu)]
-    return pts, faces
 
 
 SCENES = {"cornell": cornell, "room": room}
