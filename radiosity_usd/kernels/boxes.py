@@ -74,9 +74,9 @@ def build_box_tree(lo, hi):
 
 
 @njit
-def _edge_pairs(j, a, b, face_lo, face_hi, faces, normal, offset, face_tol, order, node_lo, node_hi, node_first,
+def _edge_pairs(a, b, face_lo, face_hi, faces, normal, offset, face_tol, order, node_lo, node_hi, node_first,
                 node_count, node_left, tol, out_face, out_kind, base, count_only):
-    """The walk for edge j (ends a, b): the faces whose box overlaps the edge's and
+    """The walk for one edge (ends a, b): the faces whose box overlaps the edge's and
     whose plane holds both ends (kind 0) or separates them strictly (kind 1)."""
     elo = np.minimum(a, b) - tol
     ehi = np.maximum(a, b) + tol
@@ -136,7 +136,7 @@ def face_edge_pairs(face_lo, face_hi, faces, normal, offset, face_tol, edge_a, e
     if faces.shape[0] == 0:
         return dummy_i, dummy_i, dummy_k
     for j in prange(m):
-        counts[j] = _edge_pairs(j, edge_a[j], edge_b[j], face_lo, face_hi, faces, normal, offset, face_tol, order,
+        counts[j] = _edge_pairs(edge_a[j], edge_b[j], face_lo, face_hi, faces, normal, offset, face_tol, order,
                                 node_lo, node_hi, node_first, node_count, node_left, tol, dummy_i, dummy_k, 0, True)
     start = np.zeros(m + 1, np.int64)
     for j in range(m):
@@ -145,7 +145,7 @@ def face_edge_pairs(face_lo, face_hi, faces, normal, offset, face_tol, edge_a, e
     pk = np.empty(start[m], np.int8)
     pe = np.empty(start[m], np.int64)
     for j in prange(m):
-        _edge_pairs(j, edge_a[j], edge_b[j], face_lo, face_hi, faces, normal, offset, face_tol, order, node_lo,
+        _edge_pairs(edge_a[j], edge_b[j], face_lo, face_hi, faces, normal, offset, face_tol, order, node_lo,
                     node_hi, node_first, node_count, node_left, tol, pf, pk, start[j], False)
         for q in range(start[j], start[j + 1]):
             pe[q] = j
